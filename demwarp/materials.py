@@ -1,0 +1,269 @@
+"""Materials, contact-law parameters, size distributions and the time step.
+
+Everything here is plain host-side Python with validation: a bad value raises
+``ValueError`` naming the value.  The contact law itself is evaluated in
+:mod:`demwarp.kernels`; this module only describes its parameters.
+
+Contact style (one documented style, as LIGGGHTS does it)
+---------------------------------------------------------
+``hertz/mindlin/cdt/sjkr`` -- LIGGGHTS 3.8 ``pair_style gran model hertz tangential
+history cohesion sjkr rolling_friction cdt`` with ``wall/gran model hertz tangential
+history rolling_friction cdt``.  See ``demwarp/kernels.py`` for the equations.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+GRAVITY = 9.81
+
+
+def _check(cond: bool, msg: str) -> None:
+    if not cond:
+        raise ValueError(msg)
+
+
+def _finite(name: str, value: float) -> float:
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a number, got {value!r}") from None
+    _check(math.isfinite(v), f"{name} must be finite, got {value!r}")
+    return v
+
+
+@dataclass(frozen=True)
+class Material:
+    """Elastic solid: Young's modulus Y [Pa], Poisson ratio nu [-], density [kg/m^3]."""
+
+    youngs: float = 5.0e6
+    poisson: float = 0.3
+    density: float = 1000.0
+
+    def __post_init__(self):
+        y = _finite("youngs", self.youngs)
+        nu = _finite("poisson", self.poisson)
+        rho = _finite("density", self.density)
+        _check(y > 0, f"youngs must be > 0 Pa, got {self.youngs!r}")
+        _check(-1.0 < nu < 0.5, f"poisson must be in (-1, 0.5), got {self.poisson!r}")
+        _check(rho > 0, f"density must be > 0 kg/m^3, got {self.density!r}")
+
+    @property
+    def shear_modulus(self) -> float:
+        return self.youngs / (2.0 * (1.0 + self.poisson))
+
+
+def effective_youngs(a: Material, b: Material) -> float:
+    """Y* with 1/Y* = (1 - nu_a^2)/Y_a + (1 - nu_b^2)/Y_b."""
+    return 1.0 / ((1 - a.poisson**2) / a.youngs + (1 - b.poisson**2) / b.youngs)
+
+
+def effective_shear(a: Material, b: Material) -> float:
+    """G* with 1/G* = 2(2 - nu_a)(1 + nu_a)/Y_a + 2(2 - nu_b)(1 + nu_b)/Y_b."""
+    return 1.0 / (
+        2 * (2 - a.poisson) * (1 + a.poisson) / a.youngs
+        + 2 * (2 - b.poisson) * (1 + b.poisson) / b.youngs
+    )
+
+
+def damping_beta(restitution: float) -> float:
+    """beta = ln(e) / sqrt(ln(e)^2 + pi^2) (<= 0; 0 for e = 1)."""
+    le = math.log(restitution)
+    return le / math.sqrt(le * le + math.pi * math.pi)
+
+
+@dataclass(frozen=True)
+class ContactLaw:
+    """Parameters of one contact pair type (particle-particle or particle-wall).
+
+    restitution: coefficient of restitution e in (0, 1].
+    mu_s: sliding (Coulomb) friction coefficient, >= 0.
+    mu_r: CDT rolling friction coefficient, >= 0.
+    ced: SJKR cohesive energy density [J/m^3], >= 0.
+    cohesion: for particle-wall laws only, whether SJKR acts at the wall (off in the
+        reference twins).  Particle-particle cohesion is always governed by ``ced``.
+    """
+
+    restitution: float = 0.5
+    mu_s: float = 0.5
+    mu_r: float = 0.1
+    ced: float = 0.0
+    cohesion: bool = True
+
+    def __post_init__(self):
+        e = _finite("restitution", self.restitution)
+        _check(0.0 < e <= 1.0, f"restitution must be in (0, 1], got {self.restitution!r}")
+        for name in ("mu_s", "mu_r", "ced"):
+            v = _finite(name, getattr(self, name))
+            _check(v >= 0.0, f"{name} must be >= 0, got {getattr(self, name)!r}")
+
+    @property
+    def beta(self) -> float:
+        return damping_beta(self.restitution)
+
+    def with_(self, **changes) -> "ContactLaw":
+        return replace(self, **changes)
+
+
+def wall_law_from(particle_law: ContactLaw, cohesion: bool = False) -> ContactLaw:
+    """The reference twins' wall law: the particle set, without wall cohesion."""
+    return replace(particle_law, cohesion=cohesion)
+
+
+# ----------------------------------------------------------------------------------
+# Size distributions
+# ----------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class SizeDistribution:
+    """Discrete number distribution of sphere diameters [m]."""
+
+    diameters: tuple
+    fractions: tuple
+
+    def __post_init__(self):
+        d = np.asarray(self.diameters, dtype=float).ravel()
+        p = np.asarray(self.fractions, dtype=float).ravel()
+        _check(d.size > 0, "size distribution is empty: no diameter classes given")
+        _check(d.size == p.size,
+               f"size distribution has {d.size} diameters but {p.size} fractions")
+        _check(bool(np.all(np.isfinite(d))) and bool(np.all(d > 0)),
+               f"diameters must be finite and > 0 m, got {d.tolist()}")
+        _check(bool(np.all(np.isfinite(p))) and bool(np.all(p >= 0)),
+               f"number fractions must be finite and >= 0, got {p.tolist()}")
+        _check(p.sum() > 0, f"number fractions sum to zero: {p.tolist()}")
+        object.__setattr__(self, "diameters", tuple(d.tolist()))
+        object.__setattr__(self, "fractions", tuple((p / p.sum()).tolist()))
+
+    @classmethod
+    def mono(cls, diameter: float) -> "SizeDistribution":
+        return cls((diameter,), (1.0,))
+
+    @classmethod
+    def lognormal(cls, mode: float, sigma: float, d_min: float, d_max: float,
+                  n_classes: int) -> "SizeDistribution":
+        """Log-normal number distribution with the given mode [m] and log-sigma,
+        discretised into ``n_classes`` equally spaced classes from d_min to d_max."""
+        _check(n_classes >= 1, f"n_classes must be >= 1, got {n_classes!r}")
+        _check(sigma > 0, f"sigma must be > 0, got {sigma!r}")
+        _check(0 < d_min <= d_max, f"need 0 < d_min <= d_max, got {d_min!r}, {d_max!r}")
+        d = np.linspace(d_min, d_max, n_classes)
+        mu = math.log(mode) + sigma * sigma
+        pdf = np.exp(-((np.log(d) - mu) ** 2) / (2 * sigma * sigma)) / d
+        return cls(tuple(d), tuple(pdf))
+
+    @property
+    def d_min(self) -> float:
+        return min(d for d, p in zip(self.diameters, self.fractions) if p > 0)
+
+    @property
+    def d_max(self) -> float:
+        return max(d for d, p in zip(self.diameters, self.fractions) if p > 0)
+
+    def mean(self) -> float:
+        return float(np.dot(self.diameters, self.fractions))
+
+    def volume_weighted_mean(self) -> float:
+        """D[4,3]: sum p d^4 / sum p d^3."""
+        d = np.asarray(self.diameters)
+        p = np.asarray(self.fractions)
+        return float((p * d**4).sum() / (p * d**3).sum())
+
+    def mean_volume(self) -> float:
+        d = np.asarray(self.diameters)
+        return float(np.dot(self.fractions, math.pi / 6.0 * d**3))
+
+    def sample(self, n: int, rng: np.random.Generator) -> np.ndarray:
+        """n diameters drawn by number fraction (seeded generator)."""
+        _check(n >= 0, f"particle count must be >= 0, got {n!r}")
+        idx = rng.choice(len(self.diameters), size=n, p=np.asarray(self.fractions))
+        return np.asarray(self.diameters)[idx]
+
+
+def reference_medium_distribution() -> SizeDistribution:
+    """The reference study's "medium" distribution: 16 classes 0.70-1.45 mm, log-normal
+    with mode 1.0 mm, sigma chosen so that the volume-weighted mean is 1.10 mm."""
+    from scipy.optimize import brentq
+
+    def d43(s):
+        return SizeDistribution.lognormal(1.0e-3, s, 0.70e-3, 1.45e-3, 16).volume_weighted_mean()
+
+    s = brentq(lambda s: d43(s) - 1.10e-3, 0.02, 1.0)
+    return SizeDistribution.lognormal(1.0e-3, s, 0.70e-3, 1.45e-3, 16)
+
+
+MCC_DISTRIBUTION = SizeDistribution(
+    tuple(d * 1e-6 for d in (1050, 1100, 1150, 1200, 1250, 1300, 1350, 1400, 1450, 1500)),
+    (0.0064659, 0.07387693, 0.26249571, 0.25249525, 0.17012964, 0.10530736, 0.06885834,
+     0.03662696, 0.01861549, 0.00512842),
+)
+"""MCC number distribution (Canty Solidsizer data as classed by UoB PIC's twins;
+see shared/data/mcc/SOURCES.md); density 1580 kg/m^3."""
+
+
+# ----------------------------------------------------------------------------------
+# Time step
+# ----------------------------------------------------------------------------------
+def rayleigh_time(radius_min: float, material: Material) -> float:
+    """T_R = pi R sqrt(rho/G) / (0.1631 nu + 0.8766)."""
+    return (math.pi * radius_min * math.sqrt(material.density / material.shear_modulus)
+            / (0.1631 * material.poisson + 0.8766))
+
+
+def hertz_contact_time(m_eff: float, r_eff: float, y_eff: float, speed: float) -> float:
+    """Elastic Hertz contact duration t_c = 2.87 (m*^2 / (R* Y*^2 v))^(1/5)."""
+    return 2.87 * (m_eff**2 / (r_eff * y_eff**2 * speed)) ** 0.2
+
+
+def hertz_max_overlap(m_eff: float, r_eff: float, y_eff: float, speed: float) -> float:
+    """Elastic Hertz maximum overlap (15 m* v^2 / (16 Y* sqrt(R*)))^(2/5)."""
+    return (15.0 * m_eff * speed**2 / (16.0 * y_eff * math.sqrt(r_eff))) ** 0.4
+
+
+@dataclass(frozen=True)
+class TimeStepLimits:
+    """The time-step bounds of a particle set.
+
+    rayleigh: T_R of the smallest particle.
+    contact: elastic Hertz contact time of two smallest particles meeting at
+        ``impact_speed``.
+    limit: the largest accepted step, min(0.5 T_R, 0.3 t_c).  An undamped linear
+        contact goes unstable at dt = 2 t_c / pi ~ 0.64 t_c with velocity Verlet, and
+        damping lowers that, so 0.3 t_c keeps a factor of two; 0.5 T_R is the usual upper
+        end of the Rayleigh criterion (0.2-0.4 T_R is common practice).
+    default: 0.2 T_R (capped by the limit).
+    """
+
+    rayleigh: float
+    contact: float
+    impact_speed: float
+    limit: float = field(init=False)
+    default: float = field(init=False)
+
+    def __post_init__(self):
+        object.__setattr__(self, "limit", min(0.5 * self.rayleigh, 0.3 * self.contact))
+        object.__setattr__(self, "default", min(0.2 * self.rayleigh, self.limit))
+
+
+def time_step_limits(radius_min: float, material: Material,
+                     impact_speed: float = 1.0) -> TimeStepLimits:
+    _check(radius_min > 0, f"radius must be > 0 m, got {radius_min!r}")
+    _check(impact_speed > 0, f"impact_speed must be > 0 m/s, got {impact_speed!r}")
+    m = material.density * 4.0 / 3.0 * math.pi * radius_min**3
+    y_eff = effective_youngs(material, material)
+    tc = hertz_contact_time(0.5 * m, 0.5 * radius_min, y_eff, impact_speed)
+    return TimeStepLimits(rayleigh_time(radius_min, material), tc, impact_speed)
+
+
+def check_time_step(dt: float, limits: TimeStepLimits) -> float:
+    dt = _finite("dt", dt)
+    _check(dt > 0, f"time step dt must be > 0 s, got {dt!r}")
+    if dt > limits.limit:
+        raise ValueError(
+            f"time step dt = {dt:.3g} s is above the stability limit {limits.limit:.3g} s "
+            f"(0.5 x Rayleigh time {limits.rayleigh:.3g} s, 0.3 x Hertz contact time "
+            f"{limits.contact:.3g} s at {limits.impact_speed:g} m/s); "
+            f"the default would be {limits.default:.3g} s")
+    return dt

@@ -1,0 +1,97 @@
+"""The ``demwarp`` command line.
+
+    demwarp validate [--json] [--quick] [--no-liggghts]
+    demwarp demo [--particles N] [--device D] [--out DIR]
+    demwarp twin NAME [options]       (NAME: a twin module of ``twins`` with a ``cli``)
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import sys
+import time
+
+
+def _validate(args) -> int:
+    from demwarp.validate import run_cases
+
+    rows = run_cases(include_liggghts=not args.no_liggghts, quick=args.quick)
+    if args.json:
+        print(json.dumps(rows, indent=1))
+    else:
+        for r in rows:
+            mark = "ok  " if r["passed"] else "FAIL"
+            kind = "abs" if r["tolerance_kind"] == "absolute" else "rel"
+            print(f"{mark} {r['case']}\n     measured {r['measured']:.6g}, expected "
+                  f"{r['expected']:.6g} ({r['source']}), tolerance {r['tolerance']:g} {kind}\n"
+                  f"     inputs {r['inputs']}")
+        print(f"{sum(r['passed'] for r in rows)} passed, "
+              f"{sum(not r['passed'] for r in rows)} failed")
+    return 0 if all(r["passed"] for r in rows) else 1
+
+
+def _demo(args) -> int:
+    """Pour and settle a bed in a 20 mm tube; print what happened; optional VTK."""
+    from pathlib import Path
+
+    from demwarp import io
+    from demwarp.liggghts import bed_height, coordination_number
+    from demwarp.validate import poured_bed
+
+    t0 = time.perf_counter()
+    _, r, sim = poured_bed(args.particles, args.seed, args.ced, args.settle, device=args.device)
+    x = sim.positions()
+    print(f"poured {args.particles} spheres (1.0-1.2 mm) into a 20 mm tube on {sim.device}, "
+          f"settled {sim.time:.3f} s simulated in {time.perf_counter() - t0:.1f} s wall "
+          f"({sim.steps} steps of {sim.dt:.2g} s)")
+    print(f"bed height {bed_height(x, r) * 1e3:.2f} mm, coordination number "
+          f"{coordination_number(x, r):.2f}, kinetic energy {sim.kinetic_energy()[0]:.3g} J")
+    if args.out:
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        print("snapshot:", io.write_vtk(out / "bed.vtk", io.snapshot(sim)))
+    return 0
+
+
+def _twin(argv) -> int:
+    if not argv:
+        print("usage: demwarp twin NAME [options]", file=sys.stderr)
+        return 2
+    name = argv[0]
+    try:
+        module = importlib.import_module(f"twins.{name}")
+    except ModuleNotFoundError:
+        print(f"demwarp twin: unknown twin {name!r}", file=sys.stderr)
+        return 2
+    if not hasattr(module, "cli"):
+        print(f"demwarp twin: twin {name!r} has no command line", file=sys.stderr)
+        return 2
+    return int(module.cli(argv[1:]) or 0)
+
+
+def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv and argv[0] == "twin":
+        return _twin(argv[1:])
+    p = argparse.ArgumentParser(prog="demwarp", description="DEM in Warp with digital twins")
+    sub = p.add_subparsers(dest="command", required=True)
+    v = sub.add_parser("validate", help="run the validation cases against theory and LIGGGHTS")
+    v.add_argument("--json", action="store_true")
+    v.add_argument("--quick", action="store_true", help="fewer cases, one LIGGGHTS bed")
+    v.add_argument("--no-liggghts", action="store_true", help="skip the LIGGGHTS cases")
+    d = sub.add_parser("demo", help="pour and settle a bed of spheres")
+    d.add_argument("--particles", type=int, default=2000)
+    d.add_argument("--seed", type=int, default=1)
+    d.add_argument("--ced", type=float, default=0.0)
+    d.add_argument("--settle", type=float, default=0.2, help="simulated seconds")
+    d.add_argument("--device", default=None)
+    d.add_argument("--out", default=None)
+    sub.add_parser("twin", help="run a digital twin (demwarp twin NAME --help)")
+    args = p.parse_args(argv)
+    return {"validate": _validate, "demo": _demo}[args.command](args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
