@@ -152,22 +152,28 @@ def _build(S):  # noqa: C901 - one closure per precision holds every kernel
         return wall.origin + wall.velocity * S(wp.float64(step - wall.step0) * dt64)
 
     @wp.func
+    def radial_direction(radial: V, rho: S, axis: V):
+        """Unit vector along ``radial``; on the axis itself, any perpendicular one."""
+        if rho > S(0.0):
+            return radial / rho
+        other = V(S(1.0), S(0.0), S(0.0))
+        if wp.abs(axis[0]) > S(0.9):
+            other = V(S(0.0), S(1.0), S(0.0))
+        return wp.normalize(wp.cross(axis, other))
+
+    @wp.func
     def wall_closest_point(wall: Wall, origin: V, p: V):
         """Closest point of the wall surface to p (two-sided)."""
         rel = p - origin
         h = wp.dot(rel, wall.axis)
         radial = rel - h * wall.axis
         rho = wp.length(radial)
+        e = radial_direction(radial, rho, wall.axis)
         q = origin
         if wall.kind == WALL_ANNULUS:
-            target = wp.clamp(rho, wall.inner, wall.radius)
-            if rho > S(0.0):
-                q = origin + radial * (target / rho)
+            q = origin + e * wp.clamp(rho, wall.inner, wall.radius)
         else:
-            zc = wp.clamp(h, S(0.0), wall.length)
-            q = origin + zc * wall.axis
-            if rho > S(0.0):
-                q = q + radial * (wall.radius / rho)
+            q = origin + wp.clamp(h, S(0.0), wall.length) * wall.axis + e * wall.radius
         return q
 
     # ------------------------------------------------------------------ force kernel

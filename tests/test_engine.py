@@ -1,0 +1,280 @@
+"""Engine: input checks, contact law against theory, batched worlds, determinism,
+neighbour history, walls, sinks, failure reports, snapshots."""
+
+import math
+
+import numpy as np
+import pytest
+
+from demwarp import io, validate
+from demwarp.materials import (ContactLaw, Material, SizeDistribution, check_time_step,
+                               reference_medium_distribution, time_step_limits)
+from demwarp.model import ModelBuilder, Wall, lattice_fill
+from demwarp.simulation import Simulation, SimulationError
+
+MAT = Material(5e6, 0.3, 1000.0)
+R = 0.55e-3
+BOX = ([-0.05] * 3, [0.05] * 3)
+
+
+# ----------------------------------------------------------------------------- inputs
+@pytest.mark.parametrize("kw, word", [
+    (dict(restitution=0.0), "restitution"), (dict(restitution=1.5), "restitution"),
+    (dict(mu_s=-0.1), "mu_s"), (dict(mu_r=-1), "mu_r"), (dict(ced=-5.0), "ced"),
+    (dict(restitution=float("nan")), "restitution")])
+def test_bad_contact_law_names_the_value(kw, word):
+    with pytest.raises(ValueError, match=word):
+        ContactLaw(**kw)
+
+
+def test_bad_inputs_raise_clear_errors():
+    with pytest.raises(ValueError, match="empty"):
+        SizeDistribution((), ())
+    with pytest.raises(ValueError, match="diameters"):
+        SizeDistribution((1e-3, -1e-3), (0.5, 0.5))
+    b = ModelBuilder()
+    with pytest.raises(ValueError, match="radius of particle 1"):
+        b.add_world([[0, 0, 0], [0, 0, 0.01]], [R, 0.0], material=MAT, law=ContactLaw(), box=BOX)
+    floor = Wall.plane([0, 0, 0], [0, 0, 1])
+    with pytest.raises(ValueError, match="overlapping walls 0"):
+        b.add_world([[0, 0, 0.01]], [R], material=MAT, law=ContactLaw(), box=BOX,
+                    walls=[floor, Wall.plane([0, 0, 0], [0, 0, -1])])
+    with pytest.raises(ValueError, match="particle 0 .* overlaps wall 0"):
+        b.add_world([[0, 0, 0.0]], [R], material=MAT, law=ContactLaw(), box=BOX, walls=[floor])
+    with pytest.raises(ValueError, match="hole radius"):
+        Wall.disc([0, 0, 0], [0, 0, 1], radius=0.01, hole=0.02)
+    with pytest.raises(ValueError, match="youngs"):
+        Material(youngs=-1.0)
+
+
+def test_time_step_default_and_refusal():
+    lim = time_step_limits(0.35e-3, MAT)
+    assert lim.default == pytest.approx(0.2 * lim.rayleigh)
+    assert check_time_step(1e-5, lim) == 1e-5  # the reference twins' step is accepted
+    with pytest.raises(ValueError, match=r"stability limit 1\.\d+e-05"):
+        check_time_step(5e-5, lim)
+    b = ModelBuilder()
+    b.add_world([[0, 0, 0.01]], [R], material=MAT, law=ContactLaw(), box=BOX)
+    sim = Simulation(b.finalize())
+    assert sim.dt == pytest.approx(0.2 * time_step_limits(R, MAT).rayleigh)
+
+
+def test_reference_distribution():
+    d = reference_medium_distribution()
+    assert len(d.diameters) == 16
+    assert d.d_min == pytest.approx(0.70e-3) and d.d_max == pytest.approx(1.45e-3)
+    assert d.volume_weighted_mean() == pytest.approx(1.10e-3, rel=1e-6)
+    assert d.diameters[int(np.argmax(d.fractions))] == pytest.approx(1.0e-3)
+
+
+# ----------------------------------------------------------------------------- contact law
+@pytest.mark.parametrize("e", [0.1, 0.5, 0.9])
+def test_head_on_rebound_matches_restitution(e):
+    res = validate.pair_impact(e, 0.5, 1.2e-7)
+    assert res["rebound_restitution"] == pytest.approx(e, rel=0.01)
+
+
+def test_elastic_contact_matches_hertz():
+    from demwarp.materials import effective_youngs, hertz_contact_time, hertz_max_overlap
+
+    res = validate.pair_impact(1.0, 0.5, 1.2e-7, precision="float64")
+    m = MAT.density * 4 / 3 * math.pi * R**3
+    ys = effective_youngs(MAT, MAT)
+    assert res["contact_duration"] == pytest.approx(hertz_contact_time(m / 2, R / 2, ys, 0.5), rel=0.02)
+    assert res["max_overlap"] == pytest.approx(hertz_max_overlap(m / 2, R / 2, ys, 0.5), rel=0.02)
+    assert res["rebound_restitution"] == pytest.approx(1.0, abs=1e-4)
+
+
+def test_float32_agrees_with_float64():
+    a = validate.pair_impact(0.5, 0.5, 1.2e-7, precision="float32")
+    b = validate.pair_impact(0.5, 0.5, 1.2e-7, precision="float64")
+    assert a["rebound_restitution"] == pytest.approx(b["rebound_restitution"], rel=1e-3)
+    assert a["max_overlap"] == pytest.approx(b["max_overlap"], rel=1e-3)
+
+
+def test_drop_bounce_and_energy():
+    assert validate.drop_on_plane(0.5) == pytest.approx(0.5, rel=0.02)
+    assert validate.bouncing_energy() == pytest.approx(1.0, abs=0.005)
+
+
+def test_sliding_sphere_reaches_coulomb_limit_then_rolls():
+    decel, v_roll = validate.sliding_sphere(mu_s=0.3, v0=0.1)
+    assert decel == pytest.approx(0.3 * 9.81, rel=0.02)
+    assert v_roll == pytest.approx(5 / 7 * 0.1, rel=0.01)
+
+
+def test_cdt_rolling_deceleration():
+    assert validate.rolling_sphere(mu_r=0.1) == pytest.approx(5 / 7 * 0.1 * 9.81, rel=0.02)
+
+
+def test_cohesive_pair_bonds_slow_and_separates_fast():
+    assert validate.cohesive_pair(0.002)
+    assert not validate.cohesive_pair(0.5)
+    assert not validate.cohesive_pair(0.002, ced=0.0)
+
+
+def test_moving_belt_drags_sphere_to_two_sevenths():
+    """A sphere at rest on a plane sliding at u ends rolling at 2/7 u (angular momentum
+    about the contact point is conserved): the wall velocity enters the contact."""
+    u = 0.1
+    dn = validate.resting_overlap()
+    belt = Wall.plane([0, 0, 0], [0, 0, 1], velocity=[u, 0, 0])
+    sim = validate._single_sphere(R - dn, [0, 0, 0], [0, 0, 0], ContactLaw(0.5, 0.3, 0.0, 0.0),
+                                  [belt], 1e-6)
+    sim.run(0.01)
+    assert sim.velocities()[0, 0] == pytest.approx(2 / 7 * u, rel=0.01)
+
+
+def test_rotating_drum_hull_drags_in_its_direction():
+    drum = Wall.cylinder([0, -0.005, 0], [0, 1, 0], 0.02, 0.01, rpm=30.0)
+    b = ModelBuilder()
+    b.add_world([[0, 0, -0.02 + R]], [R], material=MAT, law=ContactLaw(0.5, 0.5, 0.0, 0.0),
+                box=BOX, walls=[drum])
+    sim = Simulation(b.finalize(), dt=2e-6)
+    sim.run(0.005)
+    # omega along +y: at the bottom (r = -z) the surface moves along y x (-z) = -x
+    assert sim.velocities()[0, 0] < -1e-3
+
+
+# ----------------------------------------------------------------------------- batching
+def _bed(n, seed, z0=0.0):
+    """A tight lattice (spacing 0.95 x 1.04 of the largest diameter): contacts from the
+    first step."""
+    rng = np.random.default_rng(seed)
+    d = rng.uniform(1.0e-3, 1.2e-3, n)
+    return lattice_fill(n, d, radius=0.006, z0=z0, rng=rng, gap=0.95, jitter=0.02), d / 2
+
+
+TUBE = [Wall.plane([0, 0, 0], [0, 0, 1]), Wall.cylinder([0, 0, 0], [0, 0, 1], 0.006, 0.05)]
+TBOX = ([-0.01, -0.01, -0.005], [0.01, 0.01, 0.05])
+
+
+def _run_worlds(seeds, steps=1500, skin=0.2e-3, **kw):
+    b = ModelBuilder()
+    for s in seeds:
+        x, r = _bed(300, s)
+        b.add_world(x, r, material=MAT, law=ContactLaw(0.5, 0.3 + 0.1 * s, 0.05 * s, 1e4 * s),
+                    walls=TUBE, box=TBOX)
+    sim = Simulation(b.finalize(), dt=1e-5, skin=skin, **kw)
+    sim.step(steps)
+    return sim
+
+
+def test_batched_worlds_equal_worlds_alone_exactly():
+    together = _run_worlds([0, 1, 2])
+    alone = _run_worlds([1])
+    assert np.array_equal(together.positions(1), alone.positions(0))
+    assert np.array_equal(together.spins(1), alone.spins(0))
+    assert together.rebuilds > 1
+    assert together.contact_counts().mean() > 1.0
+
+
+def test_same_seed_same_result_and_history_survives_rebuilds():
+    a = _run_worlds([2])
+    b = _run_worlds([2])
+    assert np.array_equal(a.positions(), b.positions())
+    # a much larger skin rebuilds far less often: the contacts and their tangential
+    # histories are the same and the sums run in the same order: identical trajectories
+    c = _run_worlds([2], skin=0.6e-3)
+    assert c.rebuilds != a.rebuilds
+    assert np.array_equal(c.positions(), a.positions())
+
+
+def test_neighbour_list_grows_without_changing_results():
+    a = _run_worlds([1], steps=300)
+    b = ModelBuilder()
+    x, r = _bed(300, 1)
+    b.add_world(x, r, material=MAT, law=ContactLaw(0.5, 0.4, 0.05, 1e4), walls=TUBE, box=TBOX)
+    sim = Simulation(b.finalize(), dt=1e-5, skin=0.2e-3)
+    sim.state.allocate_neighbors(2, sim.device, sim.kern.vec)  # far too small
+    sim._setup_grid(float(r.min()), float(r.max()), bucket_size=2)
+    sim._record_launches()
+    sim.state.rebuild.fill_(1)
+    sim.step(300)
+    assert sim.state.capacity > 2 and sim.bucket_size > 2
+    assert np.array_equal(sim.positions(), a.positions())
+
+
+def test_history_zeroed_when_contact_opens():
+    b = ModelBuilder(gravity=(0, 0, 0))
+    # glancing contact: the spheres touch, shear and separate
+    b.add_world([[-R, 0, 0], [R, 0.5 * R, 0]], [R, R], material=MAT,
+                law=ContactLaw(0.5, 0.5, 0.0, 0.0), box=BOX,
+                velocities=[[0.05, 0, 0], [-0.05, 0, 0]])
+    sim = Simulation(b.finalize(), dt=1e-7, skin=2 * R)
+    hist = sim.state.nbr[2]
+    seen = False
+    for _ in range(400):
+        sim.step(10)
+        x = sim.positions()
+        h = np.abs(hist.numpy()).max()
+        touching = np.linalg.norm(x[0] - x[1]) < 2 * R
+        seen |= touching and h > 0
+        if not touching:
+            assert h == 0.0
+    assert seen
+
+
+# ----------------------------------------------------------------------------- walls, sinks
+def test_sink_removes_and_records_mass():
+    b = ModelBuilder()
+    plate = Wall.disc([0, 0, 0], [0, 0, 1], radius=0.01, hole=0.004)
+    b.add_world([[0, 0, 0.002], [0.007, 0, 0.002]], [R, R], material=MAT, law=ContactLaw(),
+                walls=[plate], box=([-0.02, -0.02, -0.01], [0.02, 0.02, 0.02]))
+    sim = Simulation(b.finalize(), dt=2e-6)
+    sim.run(0.1)
+    t, m = sim.removed(0)
+    assert len(t) == 1  # the one above the hole fell through, the other rests on the plate
+    assert sim.active(0).tolist() == [False, True]
+    assert m[0] == pytest.approx(MAT.density * 4 / 3 * math.pi * R**3)
+    assert t[0] == pytest.approx(math.sqrt(2 * 0.012 / 9.81), rel=0.01)
+
+
+def test_translating_wall_lifts_and_stops():
+    b = ModelBuilder(gravity=(0, 0, 0))
+    lid = Wall.plane([0, 0, 0], [0, 0, 1], velocity=[0, 0, 0.01])
+    b.add_world([[0, 0, 0.01]], [R], material=MAT, law=ContactLaw(), walls=[lid], box=BOX)
+    sim = Simulation(b.finalize(), dt=2e-6)
+    sim.run(0.05)
+    assert sim.wall_origin(0, 0)[2] == pytest.approx(5e-4, rel=1e-6)
+    sim.set_wall(0, velocity=[0, 0, 0])
+    sim.run(0.05)
+    assert sim.wall_origin(0, 0)[2] == pytest.approx(5e-4, rel=1e-6)
+
+
+def test_runaway_names_world_step_and_particle():
+    b = ModelBuilder()
+    for w in range(2):
+        v = [[0, 0, 0], [0, 0, 0], [0, 0, 0]]
+        if w == 1:
+            v[2] = [80.0, 0, 0]
+        b.add_world([[0, 0, 0.01], [0.005, 0, 0.01], [-0.005, 0, 0.01]], [R] * 3,
+                    material=MAT, law=ContactLaw(), box=BOX, velocities=v)
+    sim = Simulation(b.finalize(), dt=1e-6, check_every=5)
+    with pytest.raises(SimulationError, match=r"world 1, step 1, particle 2"):
+        sim.step(20)
+
+
+def test_nan_is_reported():
+    b = ModelBuilder()
+    b.add_world([[0, 0, 0.01]], [R], material=MAT, law=ContactLaw(), box=BOX)
+    sim = Simulation(b.finalize(), dt=1e-6, check_every=3)
+    v = sim.state.v.numpy()
+    v[0] = np.nan
+    sim.state.v.assign(v)
+    with pytest.raises(SimulationError, match=r"world 0, step 1, particle 0"):
+        sim.step(6)
+
+
+# ----------------------------------------------------------------------------- snapshots
+def test_vtk_snapshot_round_trip(tmp_path):
+    sim = _run_worlds([0, 1], steps=50)
+    snap = io.snapshot(sim)
+    back = io.read_vtk(io.write_vtk(tmp_path / "s.vtk", snap))
+    for key in ("position", "radius", "velocity", "spin"):
+        assert np.allclose(back[key], snap[key], rtol=0, atol=1e-12)
+    assert np.array_equal(back["world"], snap["world"])
+    assert back["step"] == 50
+    with pytest.raises(ValueError, match="not a legacy VTK"):
+        (tmp_path / "bad.vtk").write_text("hello\n")
+        io.read_vtk(tmp_path / "bad.vtk")

@@ -1,0 +1,462 @@
+"""What the digital twins share: presets, parameters, the record, the fill, the CLI options.
+
+* **Parameters** (:func:`parse_parameters`): the four particle properties the reference
+  study varies, ``restitution`` (e, in (0, 1]), ``mu_s``, ``mu_r`` (>= 0) and ``ced``
+  (J/m^3, >= 0); defaults :data:`DEFAULT_PARAMETERS`. A bad value raises ``ValueError``
+  naming it. Walls share the particle set without cohesion (the reference twins' choice,
+  :func:`demwarp.materials.wall_law_from`).
+* **Presets** (:class:`Preset`): frozen dataclasses. ``paper`` is the reference procedure;
+  the smaller ones keep the geometry and change particle size, count, time step or
+  procedure speeds; :meth:`Preset.changes` lists every field that differs from ``paper``,
+  and ``note`` says why in words. Each twin subclasses :class:`Preset` with its own fields
+  and keeps a registry ``{name: preset}``; :func:`get_preset` looks one up.
+* **Record** (:func:`make_record`): the keys every twin returns (``twin``, ``parameters``,
+  ``preset``, ``preset_changes``, ``seed``, ``simulated_s``, ``wall_s``, ``device``,
+  ``n_particles``, ``status``, ``units``) plus the twin's own measures;
+  :func:`to_jsonable` turns it into plain JSON (NaN and inf become ``null``).
+* **Fill** (:func:`tube_fill`, :func:`settle_until_rest`, :func:`pour_tube`): a seeded
+  random loose start on a jittered lattice inside a vertical tube (the "rain" of the
+  reference twins' insertion), then settling under gravity until the kinetic energy per
+  particle is below a threshold, with a time limit (a timeout is reported, not hidden).
+* **Command line** (:func:`add_common_arguments`, :func:`parameters_from_args`,
+  :func:`emit`): ``--preset --cor --mu-s --mu-r --ced --seed --device --json --out``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from dataclasses import dataclass, field, fields, replace
+from pathlib import Path
+
+import numpy as np
+
+from demwarp.materials import ContactLaw, Material, SizeDistribution, wall_law_from
+
+PARAMETER_NAMES = ("restitution", "mu_s", "mu_r", "ced")
+DEFAULT_PARAMETERS = {"restitution": 0.5, "mu_s": 0.5, "mu_r": 0.1, "ced": 0.0}
+PARAMETER_UNITS = {"restitution": "1", "mu_s": "1", "mu_r": "1", "ced": "J m-3"}
+NOMINAL_PACKING = 0.60
+"""Solid fraction assumed to turn a nominal fill level into a particle count."""
+
+
+# ----------------------------------------------------------------------------------
+# Parameters
+# ----------------------------------------------------------------------------------
+def _number(name: str, value) -> float:
+    if isinstance(value, bool):
+        raise ValueError(f"{name} must be a number, got {value!r}")
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a number, got {value!r}") from None
+    if not math.isfinite(v):
+        raise ValueError(f"{name} must be finite, got {value!r}")
+    return v
+
+
+def parse_parameters(params=None, **overrides) -> dict:
+    """A complete, checked parameter dict from ``params`` (a mapping or None) and keyword
+    overrides (None values are ignored).  Missing names take :data:`DEFAULT_PARAMETERS`;
+    unknown names, restitution outside (0, 1] and negative mu_s, mu_r or ced raise
+    ``ValueError`` naming the value."""
+    out = dict(DEFAULT_PARAMETERS)
+    given = {} if params is None else dict(params)
+    given.update({k: v for k, v in overrides.items() if v is not None})
+    for key, value in given.items():
+        if key not in PARAMETER_NAMES:
+            raise ValueError(f"unknown parameter {key!r}; the parameters are "
+                             f"{', '.join(PARAMETER_NAMES)}")
+        out[key] = _number(key, value)
+    e = out["restitution"]
+    if not 0.0 < e <= 1.0:
+        raise ValueError(f"restitution must be in (0, 1], got {e!r}")
+    for key in ("mu_s", "mu_r", "ced"):
+        if out[key] < 0.0:
+            raise ValueError(f"{key} must be >= 0, got {out[key]!r}")
+    return out
+
+
+def contact_law(params: dict) -> ContactLaw:
+    """The particle-particle law of a (checked) parameter dict."""
+    p = parse_parameters(params)
+    return ContactLaw(p["restitution"], p["mu_s"], p["mu_r"], p["ced"])
+
+
+def wall_law(params: dict) -> ContactLaw:
+    """The particle-wall law: the particle set without wall cohesion (reference twins)."""
+    return wall_law_from(contact_law(params), cohesion=False)
+
+
+def parameter_sets(sets) -> list[dict]:
+    """Check a sequence of parameter mappings (an empty mapping means the defaults)."""
+    sets = list(sets)
+    if not sets:
+        raise ValueError("need at least one parameter set")
+    return [parse_parameters(s) for s in sets]
+
+
+def seed_list(seeds, n: int) -> list[int]:
+    """``seeds`` as n integers: one int for all, or a sequence of length n."""
+    if seeds is None:
+        seeds = 0
+    if np.ndim(seeds) == 0:
+        seeds = [seeds] * n
+    seeds = list(seeds)
+    if len(seeds) != n:
+        raise ValueError(f"{len(seeds)} seeds for {n} parameter sets")
+    out = []
+    for s in seeds:
+        if isinstance(s, bool) or int(s) != s or int(s) < 0:
+            raise ValueError(f"seed must be a non-negative integer, got {s!r}")
+        out.append(int(s))
+    return out
+
+
+# ----------------------------------------------------------------------------------
+# Presets
+# ----------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Preset:
+    """Fidelity preset: the particles and the numerics (a twin adds its procedure).
+
+    ``sizes``: number size distribution; ``density`` [kg/m^3]; ``youngs`` [Pa] and
+    ``poisson``: the particles' elastic material; ``dt`` [s] (None: the engine default,
+    0.2 Rayleigh times); ``rest_speed`` [m/s]: "at rest" means the kinetic energy per
+    particle is below that of a mean particle moving at this speed; ``check_s`` [s]:
+    simulated time between the host's checks (rest, tube clearance, samples).
+    """
+
+    name: str
+    note: str
+    sizes: SizeDistribution
+    density: float = 1000.0
+    youngs: float = 5.0e6
+    poisson: float = 0.3
+    dt: float | None = 1.0e-5
+    rest_speed: float = 0.005
+    check_s: float = 0.01
+
+    @property
+    def material(self) -> Material:
+        return Material(self.youngs, self.poisson, self.density)
+
+    def mean_particle_mass(self) -> float:
+        return self.density * self.sizes.mean_volume()
+
+    def rest_energy(self) -> float:
+        """Kinetic energy per particle [J] below which a world is at rest."""
+        return 0.5 * self.mean_particle_mass() * self.rest_speed**2
+
+    def changes(self, base: "Preset") -> dict:
+        """Fields that differ from ``base`` (normally ``paper``): {field: [base, this]}."""
+        out = {}
+        for f in fields(self):
+            if f.name in ("name", "note"):
+                continue
+            a, b = getattr(base, f.name), getattr(self, f.name)
+            if a != b:
+                out[f.name] = [_describe(a), _describe(b)]
+        return out
+
+    def with_(self, **changes) -> "Preset":
+        return replace(self, **changes)
+
+
+def _describe(value):
+    if isinstance(value, SizeDistribution):
+        d = np.asarray(value.diameters) * 1e3
+        return (f"{len(d)} classes {d.min():.3g}-{d.max():.3g} mm, "
+                f"D43 {value.volume_weighted_mean() * 1e3:.3g} mm")
+    if isinstance(value, tuple):
+        return list(value)
+    return value
+
+
+def narrow_distribution(mean: float, spread: float = 0.1, n_classes: int = 5) -> SizeDistribution:
+    """A narrow uniform number distribution of ``n_classes`` diameters within
+    ``mean * (1 +/- spread)``: polydisperse enough not to crystallise."""
+    d = np.linspace(mean * (1 - spread), mean * (1 + spread), n_classes)
+    return SizeDistribution(tuple(d), tuple(np.ones(n_classes)))
+
+
+def get_preset(registry: dict, name, twin: str = "twin") -> Preset:
+    """The preset called ``name`` (a :class:`Preset` passes through)."""
+    if isinstance(name, Preset):
+        return name
+    if name not in registry:
+        raise ValueError(f"unknown preset {name!r} for the {twin}; choose from "
+                         f"{', '.join(registry)}")
+    return registry[name]
+
+
+def fill_count(level: float, area: float, sizes: SizeDistribution,
+               packing: float = NOMINAL_PACKING) -> int:
+    """Particles that fill ``area`` [m^2] to ``level`` [m] at solid fraction ``packing``."""
+    if not level > 0:
+        raise ValueError(f"fill level must be > 0 m, got {level!r}")
+    return max(1, int(round(packing * area * level / sizes.mean_volume())))
+
+
+# ----------------------------------------------------------------------------------
+# Record
+# ----------------------------------------------------------------------------------
+def make_record(twin: str, preset: Preset, parameters: dict, seed: int, *,
+                simulated_s: float, wall_s: float, device, n_particles: int,
+                status: str = "ok", base: Preset | None = None, units: dict | None = None,
+                **measures) -> dict:
+    """The record every twin returns: the shared keys first, then the twin's measures.
+    ``units`` maps measure names to units (parameters' units are added)."""
+    rec = {
+        "twin": twin,
+        "status": status,
+        "parameters": dict(parameters),
+        "preset": preset.name,
+        "preset_changes": preset.changes(base) if base is not None else {},
+        "seed": int(seed),
+        "simulated_s": float(simulated_s),
+        "wall_s": float(wall_s),
+        "device": str(device),
+        "n_particles": int(n_particles),
+    }
+    rec.update(measures)
+    u = {f"parameters.{k}": v for k, v in PARAMETER_UNITS.items()}
+    u.update({"simulated_s": "s", "wall_s": "s"})
+    u.update(units or {})
+    rec["units"] = u
+    return rec
+
+
+def to_jsonable(obj):
+    """Plain JSON types: numpy scalars and arrays to Python, NaN/inf to None."""
+    if isinstance(obj, dict):
+        return {str(k): to_jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [to_jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return to_jsonable(obj.tolist())
+    if isinstance(obj, (bool, np.bool_)):
+        return bool(obj)
+    if isinstance(obj, (int, np.integer)):
+        return int(obj)
+    if isinstance(obj, (float, np.floating)):
+        v = float(obj)
+        return v if math.isfinite(v) else None
+    if obj is None or isinstance(obj, str):
+        return obj
+    return str(obj)
+
+
+def nan_if_none(x) -> float:
+    return float("nan") if x is None else float(x)
+
+
+# ----------------------------------------------------------------------------------
+# Fill and settling
+# ----------------------------------------------------------------------------------
+def tube_fill(n: int, sizes: SizeDistribution, rng: np.random.Generator, *,
+              tube_radius: float, z0: float = 0.0, center_xy=(0.0, 0.0),
+              margin: float | None = None):
+    """A seeded loose start of ``n`` spheres drawn from ``sizes`` inside a vertical tube
+    of ``tube_radius`` from height ``z0`` up: (positions n x 3, radii n).  The spheres sit
+    on a jittered lattice (shuffled sizes), ``margin`` (default a tenth of the largest
+    diameter) clear of the tube wall; released, they rain down and settle."""
+    from demwarp.model import lattice_fill
+
+    d = sizes.sample(int(n), rng)
+    gap = 0.1 * float(d.max()) if margin is None else float(margin)
+    x = lattice_fill(int(n), d, center_xy=center_xy, radius=tube_radius - gap, z0=z0 + gap,
+                     rng=rng)
+    return x, 0.5 * d
+
+
+def kinetic_energy_per_particle(sim) -> np.ndarray:
+    """Kinetic energy per active particle of each world [J] (0 for an emptied world)."""
+    ke = sim.kinetic_energy()
+    act = sim.active()
+    counts = np.array([act[sim.model.world_slice(w)].sum() for w in range(sim.model.n_worlds)])
+    return ke / np.maximum(counts, 1)
+
+
+@dataclass
+class RestResult:
+    """Outcome of :func:`settle_until_rest` for each world: ``at_rest`` (bool) and
+    ``time_s`` (simulation time when it first came to rest, NaN on timeout)."""
+
+    at_rest: np.ndarray
+    time_s: np.ndarray
+    energy: np.ndarray = field(default_factory=lambda: np.zeros(0))
+
+    @property
+    def all_at_rest(self) -> bool:
+        return bool(np.all(self.at_rest))
+
+
+def settle_until_rest(sim, threshold: float, time_limit: float, *, check_s: float = 0.01,
+                      min_time: float = 0.0, worlds=None, on_check=None) -> RestResult:
+    """Step ``sim`` until every world in ``worlds`` (default all) has a kinetic energy
+    per active particle below ``threshold`` [J], checked every ``check_s`` s of simulated
+    time, but for at least ``min_time`` and at most ``time_limit`` s from now.
+
+    ``on_check(sim)`` is called after every check interval (for samples or wall moves).
+    A world that has come to rest counts as done even if it moves again later (the first
+    rest time is kept).  Returns a :class:`RestResult`; worlds not at rest by the limit
+    have ``at_rest`` False and ``time_s`` NaN (the caller reports the timeout)."""
+    if not threshold > 0:
+        raise ValueError(f"rest threshold must be > 0 J, got {threshold!r}")
+    if not time_limit >= 0:
+        raise ValueError(f"time limit must be >= 0 s, got {time_limit!r}")
+    nw = sim.model.n_worlds
+    worlds = np.arange(nw) if worlds is None else np.asarray(list(worlds), dtype=int)
+    at_rest = np.zeros(nw, bool)
+    times = np.full(nw, np.nan)
+    chunk = max(1, int(round(check_s / sim.dt)))
+    t_start = sim.time
+    t_end = t_start + time_limit
+    energy = kinetic_energy_per_particle(sim)
+    while True:
+        if sim.time - t_start >= min_time - 1e-12:
+            energy = kinetic_energy_per_particle(sim)
+            new = (~at_rest) & (energy < threshold)
+            at_rest |= new
+            times[new] = sim.time
+            if np.all(at_rest[worlds]):
+                break
+        if sim.time >= t_end - 1e-12:
+            break
+        sim.step(min(chunk, max(1, int(round((t_end - sim.time) / sim.dt)))))
+        if on_check is not None:
+            on_check(sim)
+    mask = np.zeros(nw, bool)
+    mask[worlds] = True
+    return RestResult(at_rest & mask, np.where(mask, times, np.nan), energy)
+
+
+def pour_tube(counts, sizes: SizeDistribution, material: Material, laws, seeds, *,
+              tube_radius: float, threshold: float, time_limit: float, dt=None,
+              device=None, check_s: float = 0.01, min_time: float = 0.05):
+    """Pour seeded random fills into vertical tubes on a floor (one world per entry of
+    ``laws`` / ``seeds`` / ``counts``) and settle them until at rest.
+
+    The floor is the plane z = 0 and the tube a cylinder of ``tube_radius`` about the z
+    axis; walls use each law without cohesion.  Returns ``(sim, rest)``: the
+    :class:`~demwarp.simulation.Simulation` (read the settled ``positions(w)``,
+    ``velocities(w)``, ``radii(w)``, e.g. to cut a bed at a level and build a new model)
+    and the :class:`RestResult`."""
+    from demwarp.model import ModelBuilder, Wall
+    from demwarp.simulation import Simulation
+
+    laws = list(laws)
+    n = len(laws)
+    counts = [int(counts)] * n if np.ndim(counts) == 0 else [int(c) for c in counts]
+    seeds = seed_list(seeds, n)
+    b = ModelBuilder()
+    for law, seed, count in zip(laws, seeds, counts):
+        x, r = tube_fill(count, sizes, np.random.default_rng(seed), tube_radius=tube_radius)
+        top = float((x[:, 2] + r).max()) + 4.0 * float(r.max())
+        b.add_world(x, r, material=material, law=law, wall_law=wall_law_from(law),
+                    walls=[Wall.plane([0, 0, 0], [0, 0, 1], extent=2 * tube_radius,
+                                      name="floor"),
+                           Wall.cylinder([0, 0, 0], [0, 0, 1], tube_radius, top, name="tube")],
+                    box=([-2 * tube_radius, -2 * tube_radius, -0.01],
+                         [2 * tube_radius, 2 * tube_radius, top]))
+    sim = Simulation(b.finalize(), dt=dt, device=device)
+    rest = settle_until_rest(sim, threshold, time_limit, check_s=check_s, min_time=min_time)
+    return sim, rest
+
+
+def surface_height(positions, radii, *, tube_radius: float, cell: float,
+                   center_xy=(0.0, 0.0)) -> float:
+    """Mean height [m] of a granular bed's top surface in a vertical tube: the cross-
+    section is cut into square cells of side ``cell`` (those whose centre lies inside the
+    tube), the top of the highest sphere in each cell is its height (0 for an empty cell),
+    and the heights are averaged over the cells."""
+    p = np.asarray(positions, float)
+    r = np.asarray(radii, float)
+    m = int(math.ceil(tube_radius / cell))
+    g = (np.arange(-m, m) + 0.5) * cell
+    cx, cy = np.meshgrid(g, g, indexing="ij")
+    inside = np.hypot(cx, cy) <= tube_radius
+    if p.size == 0:
+        return 0.0
+    ix = np.floor((p[:, 0] - center_xy[0]) / cell).astype(int) + m
+    iy = np.floor((p[:, 1] - center_xy[1]) / cell).astype(int) + m
+    ok = (ix >= 0) & (ix < 2 * m) & (iy >= 0) & (iy < 2 * m)
+    top = np.zeros((2 * m, 2 * m))
+    np.maximum.at(top, (ix[ok], iy[ok]), p[ok, 2] + r[ok])
+    return float(top[inside].mean())
+
+
+def world_snapshot(sim, world: int) -> dict:
+    """The active particles of one world as a :func:`demwarp.io.write_vtk` snapshot."""
+    sl = sim.model.world_slice(world)
+    keep = sim.active(world)
+    idx = np.arange(sl.stop - sl.start)
+    return {"position": sim.positions(world)[keep], "radius": sim.radii(world)[keep],
+            "velocity": sim.velocities(world)[keep], "spin": sim.spins(world)[keep],
+            "world": np.full(int(keep.sum()), world, dtype=int), "index": idx[keep],
+            "time": sim.time, "step": sim.steps}
+
+
+# ----------------------------------------------------------------------------------
+# Command line
+# ----------------------------------------------------------------------------------
+def add_common_arguments(parser: argparse.ArgumentParser, presets: dict,
+                         default: str = "paper") -> argparse.ArgumentParser:
+    """The options every twin takes."""
+    parser.add_argument("--preset", default=default, choices=list(presets),
+                        help="fidelity preset (default %(default)s)")
+    parser.add_argument("--cor", type=float, default=None, metavar="E",
+                        help=f"coefficient of restitution in (0, 1] "
+                             f"(default {DEFAULT_PARAMETERS['restitution']})")
+    parser.add_argument("--mu-s", type=float, default=None, metavar="X",
+                        help=f"sliding friction (default {DEFAULT_PARAMETERS['mu_s']})")
+    parser.add_argument("--mu-r", type=float, default=None, metavar="X",
+                        help=f"rolling friction (default {DEFAULT_PARAMETERS['mu_r']})")
+    parser.add_argument("--ced", type=float, default=None, metavar="X",
+                        help="cohesive energy density [J/m^3] (default 0)")
+    parser.add_argument("--seed", type=int, default=0, help="fill seed (default 0)")
+    parser.add_argument("--device", default=None,
+                        help="Warp device, e.g. cpu or cuda:0 (default: Warp's default)")
+    parser.add_argument("--json", action="store_true",
+                        help="print one JSON object (and nothing else) on stdout")
+    parser.add_argument("--out", default=None, metavar="DIR",
+                        help="also write figures and the final particles (VTK) to DIR")
+    return parser
+
+
+def parameters_from_args(args) -> dict:
+    return parse_parameters(restitution=args.cor, mu_s=args.mu_s, mu_r=args.mu_r,
+                            ced=args.ced)
+
+
+def emit(record: dict, as_json: bool, summary) -> None:
+    """Print the record: one JSON object on stdout, or the human ``summary(record)``."""
+    if as_json:
+        sys.stdout.write(json.dumps(to_jsonable(record)) + "\n")
+    else:
+        print(summary(record))
+
+
+def out_dir(path) -> Path | None:
+    if path is None:
+        return None
+    p = Path(path)
+    p.mkdir(parents=True, exist_ok=True)
+    return p
+
+
+def run_cli(argv, build_parser, run_from_args, summary) -> int:
+    """Shared CLI driver: parse, run, print; bad input gives exit code 2 and a message
+    on stderr (never a traceback)."""
+    parser = build_parser()
+    args = parser.parse_args(list(argv))
+    try:
+        record = run_from_args(args)
+    except ValueError as exc:
+        print(f"{parser.prog}: error: {exc}", file=sys.stderr)
+        return 2
+    emit(record, args.json, summary)
+    return 0 if record.get("status") == "ok" else 1
