@@ -140,7 +140,7 @@ class Simulation:
         self._setup_grid(r_min, r_max)
         self.use_graph = self.device.is_cuda if graph is None else bool(graph)
         self._graph = None
-        self._graph_steps = 0
+        self.graph_steps = 25
         self.rebuilds = 0
         self.wall_s = 0.0
         self._record_launches()
@@ -334,26 +334,28 @@ class Simulation:
         done = 0
         while done < n:
             chunk = min(self.check_every, n - done)
-            if self.use_graph:
-                self._run_graph(chunk)
-            else:
-                for _ in range(chunk):
-                    self._one_step(False)
+            self._advance(chunk)
             done += chunk
             self._check()
         wp.synchronize_device(self.device)
         self.wall_s += _time.perf_counter() - t0
 
-    def _run_graph(self, chunk: int):
-        if self._graph is None or self._graph_steps != chunk:
-            if self.state.rebuild.numpy()[0]:
-                self._rebuild_eager()
-            with wp.ScopedCapture(device=self.device) as cap:
-                for _ in range(chunk):
-                    self._one_step(True)
-            self._graph = cap.graph
-            self._graph_steps = chunk
-        wp.capture_launch(self._graph)
+    def _advance(self, k: int):
+        """k steps: whole CUDA graphs of ``graph_steps`` steps, the rest eagerly."""
+        rest = k
+        if self.use_graph:
+            full, rest = divmod(k, self.graph_steps)
+            if full and self._graph is None:
+                if self.state.rebuild.numpy()[0]:
+                    self._rebuild_eager()
+                with wp.ScopedCapture(device=self.device) as cap:
+                    for _ in range(self.graph_steps):
+                        self._one_step(True)
+                self._graph = cap.graph
+            for _ in range(full):
+                wp.capture_launch(self._graph)
+        for _ in range(rest):
+            self._one_step(False)
 
     def run(self, duration: float):
         """Advance by ``duration`` seconds (rounded to whole steps)."""

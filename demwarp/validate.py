@@ -54,7 +54,7 @@ def _case(case, inputs, measured, expected, tolerance, source, absolute=False):
 
 
 def pair_impact(restitution: float, speed: float, dt: float, *, ced: float = 0.0,
-                precision: str = "float32", device: str = "cpu") -> dict:
+                precision: str | None = None, device: str | None = None) -> dict:
     """Two equal spheres (d 1.1 mm) head-on at relative ``speed``, starting with a
     surface gap of 2 speed dt (as the LIGGGHTS deck of :mod:`demwarp.liggghts`): time
     series of overlap and normal force on sphere 1, contact time, maximum overlap,
@@ -64,7 +64,8 @@ def pair_impact(restitution: float, speed: float, dt: float, *, ced: float = 0.0
     b.add_world([[-R - gap, 0, 0], [R + gap, 0, 0]], [R, R], material=MAT,
                 law=ContactLaw(restitution, 0.5, 0.0, ced), box=BIG_BOX,
                 velocities=[[speed / 2, 0, 0], [-speed / 2, 0, 0]])
-    sim = Simulation(b.finalize(), dt=dt, precision=precision, device=device, check_every=10**6)
+    sim = Simulation(b.finalize(), dt=dt, precision=precision or DEVICE["precision"],
+                     device=device or DEVICE["device"], check_every=10**6)
     m = MAT.density * 4 / 3 * math.pi * R**3
     tc = hertz_contact_time(m / 2, R / 2, effective_youngs(MAT, MAT), speed)
     t, overlap, force = [], [], []
@@ -85,11 +86,15 @@ def pair_impact(restitution: float, speed: float, dt: float, *, ced: float = 0.0
             "rebound_restitution": float((v[1, 0] - v[0, 0]) / speed)}
 
 
-def _single_sphere(z, velocity, spin, law, walls, dt, precision="float32"):
+DEVICE = {"device": "cpu", "precision": "float32"}
+"""Device and precision of the cases (``run_cases`` sets them)."""
+
+
+def _single_sphere(z, velocity, spin, law, walls, dt):
     b = ModelBuilder()
     b.add_world([[0, 0, z]], [R], material=MAT, law=law, walls=walls, box=BIG_BOX,
                 velocities=[velocity], spins=[spin])
-    return Simulation(b.finalize(), dt=dt, precision=precision, check_every=10**6)
+    return Simulation(b.finalize(), dt=dt, check_every=10**6, **DEVICE)
 
 
 def resting_overlap(radius=R, material=MAT) -> float:
@@ -178,14 +183,17 @@ def cohesive_pair(speed: float, ced: float = 5.0e4, restitution: float = 0.5):
     b.add_world([[-R - 1e-8, 0, 0], [R + 1e-8, 0, 0]], [R, R], material=MAT,
                 law=ContactLaw(restitution, 0.5, 0.0, ced), box=BIG_BOX,
                 velocities=[[speed / 2, 0, 0], [-speed / 2, 0, 0]])
-    sim = Simulation(b.finalize(), dt=dt, check_every=10**6)
+    sim = Simulation(b.finalize(), dt=dt, check_every=10**6, **DEVICE)
     sim.run(20 * tc)
     x = sim.positions()
     return bool(x[1, 0] - x[0, 0] < 2 * R)
 
 
-def run_cases(include_liggghts: bool = True, quick: bool = False) -> list[dict]:
-    """Run every validation case (LIGGGHTS ones only if it is installed)."""
+def run_cases(include_liggghts: bool = True, quick: bool = False, device: str = "cpu",
+              precision: str = "float32") -> list[dict]:
+    """Run every validation case (LIGGGHTS ones only if it is installed) on ``device``
+    in ``precision`` (the float32-against-float64 case always compares both)."""
+    DEVICE.update(device=device, precision=precision)
     out = []
     m = MAT.density * 4 / 3 * math.pi * R**3
     ystar = effective_youngs(MAT, MAT)
@@ -205,9 +213,9 @@ def run_cases(include_liggghts: bool = True, quick: bool = False) -> list[dict]:
                      el["contact_duration"], tc, 0.02, "Hertz theory t_c"))
     out.append(_case("pair impact: elastic maximum overlap", inputs, el["max_overlap"],
                      hertz_max_overlap(m / 2, R / 2, ystar, v), 0.02, "Hertz theory"))
-    e64 = pair_impact(0.5, v, dt_fine, precision="float64")["rebound_restitution"]
+    e64 = pair_impact(0.5, v, dt_fine, precision="float64", device="cpu")["rebound_restitution"]
     e32 = pair_impact(0.5, v, dt_fine, precision="float32")["rebound_restitution"]
-    out.append(_case("precision: float32 rebound e against float64",
+    out.append(_case(f"precision: float32 on {device} rebound e against float64 on cpu",
                      {**base, "restitution": 0.5, "speed_m_s": v, "dt_s": dt_fine},
                      e32, e64, 1e-3, "demwarp float64"))
     for e in ((0.5,) if quick else (0.3, 0.7)):

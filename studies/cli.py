@@ -17,7 +17,8 @@ import time
 def _validate(args) -> int:
     from demwarp.validate import run_cases
 
-    rows = run_cases(include_liggghts=not args.no_liggghts, quick=args.quick)
+    rows = run_cases(include_liggghts=not args.no_liggghts, quick=args.quick,
+                     device=args.device, precision=args.precision)
     if args.json:
         print(json.dumps(rows, indent=1))
     else:
@@ -81,6 +82,8 @@ def main(argv=None) -> int:
     v.add_argument("--json", action="store_true")
     v.add_argument("--quick", action="store_true", help="fewer cases, one LIGGGHTS bed")
     v.add_argument("--no-liggghts", action="store_true", help="skip the LIGGGHTS cases")
+    v.add_argument("--device", default="cpu", help="Warp device of the cases (cpu, cuda)")
+    v.add_argument("--precision", default="float32", choices=["float32", "float64"])
     d = sub.add_parser("demo", help="pour and settle a bed of spheres")
     d.add_argument("--particles", type=int, default=2000)
     d.add_argument("--seed", type=int, default=1)
