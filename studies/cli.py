@@ -3,6 +3,10 @@
     demwarp validate [--json] [--quick] [--no-liggghts]
     demwarp demo [--particles N] [--device D] [--out DIR]
     demwarp twin NAME [options]       (NAME: a twin module of ``twins`` with a ``cli``)
+    demwarp study run NAME|FILE [--twin T] [--preset P] [--out DIR] [--scheduler ADDR]
+                                [--limit N] [--device D] [--batch-size B]
+    demwarp study analyze DIR
+    demwarp study report DIR
 """
 
 from __future__ import annotations
@@ -72,10 +76,82 @@ def _twin(argv) -> int:
     return int(module.cli(argv[1:]) or 0)
 
 
+QUICK_SAMPLES = 320
+
+
+def study_specs(name: str, twin: str | None, preset: str | None) -> dict:
+    """The specs a ``study run`` argument names, keyed by twin: a TOML file, a built-in
+    (``jenkins2024``, ``jenkins2024-sobol``, ``jenkins2024-lhs``: every twin unless
+    ``--twin``), or ``quick`` (the main job: the GranuHeap twin at the ``tiny`` preset, a
+    Sobol design of 320 samples over the Table 2 ranges)."""
+    from pathlib import Path
+
+    from . import designs
+
+    if Path(name).suffix == ".toml" or Path(name).exists():
+        spec = designs.StudySpec.from_toml(name)
+        return {spec.twin: spec}
+    if name == "quick":
+        base = designs.jenkins2024(twin or "heap", preset or "tiny")
+        return {base.twin: designs.space_filling_companion(base, "sobol", n=QUICK_SAMPLES)}
+    twins = [twin] if twin else list(designs.TWINS)
+    return {t: designs.builtin_spec(name, t, preset or "paper") for t in twins}
+
+
+def _study(argv) -> int:
+    from pathlib import Path
+
+    p = argparse.ArgumentParser(prog="demwarp study")
+    sub = p.add_subparsers(dest="action", required=True)
+    r = sub.add_parser("run", help="run a study (resumes whatever the folder holds)")
+    r.add_argument("name", help="a built-in study (jenkins2024, jenkins2024-sobol, "
+                                "jenkins2024-lhs, quick) or a study TOML file")
+    r.add_argument("--twin", choices=["heap", "flow", "drum"], default=None)
+    r.add_argument("--preset", default=None)
+    r.add_argument("--out", default=None, help="run folder (default runs/NAME)")
+    r.add_argument("--scheduler", default=None, help="dask.distributed scheduler address")
+    r.add_argument("--limit", type=int, default=None, help="run only the first N samples")
+    r.add_argument("--device", default=None)
+    r.add_argument("--batch-size", type=int, default=None, help="samples per simulation")
+    r.add_argument("--no-progress", action="store_true")
+    for action in ("analyze", "report"):
+        a = sub.add_parser(action)
+        a.add_argument("dir")
+    args = p.parse_args(argv)
+    if args.action == "run":
+        from .runner import run_study
+
+        specs = study_specs(args.name, args.twin, args.preset)
+        out = Path(args.out or Path("runs") / args.name)
+        for twin, spec in specs.items():
+            folder = out if len(specs) == 1 else out / twin
+            path = run_study(spec, folder, preset=args.preset, device=args.device,
+                             scheduler=args.scheduler, limit=args.limit,
+                             batch_size=args.batch_size, progress=not args.no_progress)
+            print(f"{spec.name}: {path}")
+        return 0
+    if args.action == "analyze":
+        from .analysis import analyze_run
+
+        try:
+            path = analyze_run(args.dir)
+        except ValueError as e:
+            print(f"demwarp study analyze: {e}", file=sys.stderr)
+            return 1
+        print(path)
+        return 0
+    from .report import write_report
+
+    print(write_report(args.dir))
+    return 0
+
+
 def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     if argv and argv[0] == "twin":
         return _twin(argv[1:])
+    if argv and argv[0] == "study":
+        return _study(argv[1:])
     p = argparse.ArgumentParser(prog="demwarp", description="DEM in Warp with digital twins")
     sub = p.add_subparsers(dest="command", required=True)
     v = sub.add_parser("validate", help="run the validation cases against theory and LIGGGHTS")
@@ -92,6 +168,7 @@ def main(argv=None) -> int:
     d.add_argument("--device", default=None)
     d.add_argument("--out", default=None)
     sub.add_parser("twin", help="run a digital twin (demwarp twin NAME --help)")
+    sub.add_parser("study", help="run, analyse and report a study (demwarp study --help)")
     args = p.parse_args(argv)
     return {"validate": _validate, "demo": _demo}[args.command](args)
 

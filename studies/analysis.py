@@ -1,0 +1,40 @@
+"""Analysis of a finished run: RS-HDMR indices of every bulk measure (and, for a
+GranuFlow study, the Beverloo fits the twin made per sample are already in results.nc).
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import xarray as xr
+
+from .report import _inputs, measures_of
+from .sensitivity import analyze_dataset
+
+MIN_SAMPLES = 300
+
+
+def analyze_run(run_dir, **rs_hdmr_kwargs) -> Path:
+    """Read ``DIR/results.nc``, write ``DIR/sensitivity.nc`` (dims measure x term, plus
+    rpm / orifice where the study has them); a plain ValueError when there are too few
+    samples for RS-HDMR."""
+    run = Path(run_dir)
+    path = run / "results.nc"
+    if not path.exists():
+        raise ValueError(f"{path} not found: run the study first (demwarp study run)")
+    ds = xr.open_dataset(path).load()
+    n_ok = int((ds["status"].astype(str) == "ok").sum())
+    if n_ok < MIN_SAMPLES:
+        raise ValueError(f"{n_ok} usable samples in {path} (of {ds.sizes['sample']}): RS-HDMR "
+                         f"(SALib) needs at least {MIN_SAMPLES}; run more samples")
+    names = _inputs(ds)
+    measures = [m for m in measures_of(ds) if not m.startswith("view_angles")
+                and float(ds[m].std()) > 0]
+    sens = analyze_dataset(ds, names, measures, **rs_hdmr_kwargs)
+    sens.attrs.update({k: v for k, v in ds.attrs.items() if isinstance(v, (str, int, float))})
+    out = run / "sensitivity.nc"
+    tmp = out.with_name(out.name + f".tmp{os.getpid()}")
+    sens.to_netcdf(tmp)
+    os.replace(tmp, out)
+    return out

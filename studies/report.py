@@ -1,0 +1,184 @@
+"""Figures and a Markdown report beside a study's results.
+
+* first-order RS-HDMR indices with 95% intervals, per bulk measure and parameter (the
+  reference study's Fig. 7), and the same by drum speed where the study has ``rpm``;
+* response curves: each measure against each parameter, the others held at their middle
+  level (grid designs) or binned means over the others (space-filling designs);
+* Beverloo fits with their data points (GranuFlow studies).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import xarray as xr  # noqa: E402
+
+BEVERLOO = ("beverloo_C", "beverloo_Dmin_mm")
+
+
+def _inputs(ds: xr.Dataset) -> list[str]:
+    return [c for c in ds.coords if c not in ds.dims and ds[c].dims == ("sample",)
+            and c != "seed"]
+
+
+def measures_of(ds: xr.Dataset) -> list[str]:
+    """Data variables that are bulk measures (numeric, along ``sample``)."""
+    skip = {"status", "message", "n_particles"}
+    return [v for v in ds.data_vars if v not in skip and "sample" in ds[v].dims
+            and np.issubdtype(ds[v].dtype, np.number)]
+
+
+def index_bars(sens: xr.Dataset, path: Path, extra: str | None = None) -> Path:
+    """Bar chart of first-order indices S with 95% intervals, one group per measure."""
+    terms = [t for t in sens["term"].values.tolist() if "/" not in t]
+    measures = sens["measure"].values.tolist()
+    slices = [None] if extra is None else sens[extra].values.tolist()
+    fig, axes = plt.subplots(len(slices), 1, figsize=(max(6, 1.6 * len(measures)), 3.2 * len(slices)),
+                             squeeze=False)
+    width = 0.8 / len(terms)
+    for ax, val in zip(axes[:, 0], slices):
+        sub = sens if val is None else sens.sel({extra: val})
+        for k, term in enumerate(terms):
+            s = sub["S"].sel(term=term).values
+            c = sub["S_conf"].sel(term=term).values
+            ax.bar(np.arange(len(measures)) + k * width, s, width, yerr=c, capsize=2, label=term)
+        ax.set_xticks(np.arange(len(measures)) + 0.4 - width / 2)
+        ax.set_xticklabels(measures, rotation=20, ha="right", fontsize=8)
+        ax.set_ylabel("first-order index S")
+        ax.set_ylim(bottom=min(0.0, float(np.nanmin(sub["S"].values)) - 0.05))
+        if val is not None:
+            ax.set_title(f"{extra} = {val:g}")
+        ax.legend(fontsize=7, ncol=len(terms))
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def response_curves(ds: xr.Dataset, measure: str, path: Path) -> Path:
+    """The measure against each input (others at their middle level on a grid, else
+    binned means over the other inputs)."""
+    names = _inputs(ds)
+    ok = ds["status"] == "ok" if "status" in ds else xr.ones_like(ds["sample"], bool)
+    y = ds[measure].where(ok)
+    other = [d for d in y.dims if d != "sample"]
+    fig, axes = plt.subplots(1, len(names), figsize=(3.2 * len(names), 3.0), squeeze=False)
+    for ax, name in zip(axes[0], names):
+        x = ds[name].values
+        levels = np.unique(x)
+        series = [y.isel({d: i for d, i in zip(other, idx)})
+                  for idx in np.ndindex(*[y.sizes[d] for d in other])] if other else [y]
+        labels = ([", ".join(f"{d}={ds[d].values[i]:g}" for d, i in zip(other, idx))
+                   for idx in np.ndindex(*[y.sizes[d] for d in other])] if other else [None])
+        for ys, lab in zip(series, labels):
+            v = ys.values
+            if len(levels) <= 12:  # a grid: hold the others at their middle levels
+                mask = np.ones(len(x), bool)
+                for o in names:
+                    if o != name:
+                        lv = np.unique(ds[o].values)
+                        mask &= ds[o].values == lv[len(lv) // 2]
+                xs = levels
+                mean = np.array([np.nanmean(v[mask & (x == lv)]) if np.any(mask & (x == lv))
+                                 else np.nan for lv in levels])
+            else:
+                edges = np.quantile(x, np.linspace(0, 1, 9))
+                which = np.clip(np.digitize(x, edges[1:-1]), 0, 7)
+                xs = 0.5 * (edges[1:] + edges[:-1])
+                mean = np.array([np.nanmean(v[which == b]) if np.any(which == b) else np.nan
+                                 for b in range(8)])
+                ax.scatter(x, v, s=3, alpha=0.25)
+            ax.plot(xs, mean, "o-", ms=3, label=lab)
+        ax.set_xlabel(name)
+        ax.set_ylabel(measure, fontsize=8)
+        if other and len(series) <= 8:
+            ax.legend(fontsize=6)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def beverloo_figure(ds: xr.Dataset, path: Path, max_samples: int = 6) -> Path | None:
+    """Mass flow rate against orifice with the fitted Granutools Beverloo curve."""
+    if "mass_flow_g_s" not in ds or "orifice_mm" not in ds.dims or "beverloo_C" not in ds:
+        return None
+    fig, ax = plt.subplots(figsize=(5, 3.6))
+    D = ds["orifice_mm"].values
+    good = np.flatnonzero(np.isfinite(ds["beverloo_C"].values))[:max_samples]
+    for i in good:
+        w = ds["mass_flow_g_s"].isel(sample=i).values
+        C = float(ds["beverloo_C"].isel(sample=i))
+        dmin = float(ds["beverloo_Dmin_mm"].isel(sample=i))
+        line = ax.plot(D, w, "o", ms=4)[0]
+        dd = np.linspace(max(dmin, 0), D.max(), 100)
+        ax.plot(dd, C * np.sqrt(9.81) * (np.clip(dd - dmin, 0, None) * 1e-3) ** 2.5 * 1e3, "-",
+                color=line.get_color(), lw=1, label=f"sample {int(ds['sample'][i])}: C={C:.0f}")
+    ax.set_xlabel("orifice D [mm]")
+    ax.set_ylabel("mass flow rate [g/s]")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def write_report(run_dir) -> Path:
+    """Figures and ``report.md`` for the run folder (needs results.nc; uses
+    sensitivity.nc where present)."""
+    run = Path(run_dir)
+    res_path = run / "results.nc"
+    if not res_path.exists():
+        raise ValueError(f"{res_path} not found: run the study first")
+    ds = xr.open_dataset(res_path).load()
+    sens_path = run / "sensitivity.nc"
+    sens = xr.open_dataset(sens_path).load() if sens_path.exists() else None
+    fig_dir = run / "figures"
+    fig_dir.mkdir(exist_ok=True)
+    a = ds.attrs
+    status = ds["status"].values.astype(str)
+    lines = [f"# Study {a.get('study')}: {a.get('twin')} twin, preset {a.get('preset')}", "",
+             f"- samples: {ds.sizes['sample']} ({int((status == 'ok').sum())} ok; "
+             + ", ".join(f"{k}: {int((status == k).sum())}" for k in sorted(set(status)) if k != "ok")
+             + ")",
+             f"- design: {a.get('design')}, inputs: {', '.join(_inputs(ds))}",
+             f"- device: {a.get('device')}, Warp {a.get('warp_version')}, demwarp "
+             f"{a.get('demwarp_version')} ({a.get('git_commit', '')[:10]}), {a.get('date')}",
+             f"- simulation wall time {float(a.get('wall_time_s', 0)):.1f} s", ""]
+    if sens is not None:
+        extra = next((d for d in sens["S"].dims if d not in ("measure", "term")), None)
+        p = index_bars(sens, fig_dir / "first_order_indices.png", None if extra is None else extra)
+        lines += ["## First-order sensitivity indices (RS-HDMR, 95% intervals)", "",
+                  f"![indices](figures/{p.name})", ""]
+        lines += _index_table(sens, extra)
+    else:
+        lines += ["(no sensitivity.nc: run `demwarp study analyze` for the indices)", ""]
+    lines += ["## Response curves", ""]
+    for m in measures_of(ds):
+        if ds[m].dims == ("sample",) or m in ("mass_flow_g_s", "dynamic_angle_deg"):
+            p = response_curves(ds, m, fig_dir / f"response_{m}.png")
+            lines += [f"![{m}](figures/{p.name})", ""]
+    bev = beverloo_figure(ds, fig_dir / "beverloo.png")
+    if bev is not None:
+        lines += ["## Beverloo fits", "", f"![beverloo](figures/{bev.name})", ""]
+    path = run / "report.md"
+    path.write_text("\n".join(lines))
+    return path
+
+
+def _index_table(sens: xr.Dataset, extra: str | None) -> list[str]:
+    terms = [t for t in sens["term"].values.tolist() if "/" not in t]
+    rows = ["| measure" + (f" | {extra}" if extra else "") + " | " + " | ".join(terms) + " |",
+            "|---" * (len(terms) + 1 + (1 if extra else 0)) + "|"]
+    for m in sens["measure"].values.tolist():
+        for val in ([None] if extra is None else sens[extra].values.tolist()):
+            sub = sens.sel(measure=m) if val is None else sens.sel({"measure": m, extra: val})
+            cells = [f"{float(sub['S'].sel(term=t)):.3f} ± {float(sub['S_conf'].sel(term=t)):.3f}"
+                     for t in terms]
+            rows.append(f"| {m}" + (f" | {val:g}" if extra else "") + " | " + " | ".join(cells) + " |")
+    return rows + [""]

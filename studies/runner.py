@@ -1,0 +1,275 @@
+"""Running a study: samples of one twin packed as batched worlds, in-process or on a Dask
+cluster, every finished batch written at once, nothing recomputed on resume.
+
+Layout of a run folder::
+
+    DIR/study.toml           the study as run (design, preset, conditions, seeds)
+    DIR/batches/b00000.nc    one netCDF file per finished batch (written to a temporary
+                             name, then renamed: a killed run leaves no half file)
+    DIR/results.nc           all batches merged, once every sample is done
+
+A batch that fails as a whole (a NaN in one world stops the simulation) is rerun sample by
+sample, so one bad sample is recorded with ``status`` = "failed" and its message, and the
+others go on.  Samples a twin cannot measure (heap not at rest, orifice clogged) carry the
+twin's own status.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import importlib
+import json
+import os
+import platform
+import subprocess
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import xarray as xr
+
+from .designs import StudySpec
+
+UNITS_ALIASES = {"J m-3": "J/m^3"}
+
+
+@dataclass(frozen=True)
+class TwinAdapter:
+    """How a study calls a twin and lays its records out as a dataset.
+
+    ``batch``: "module:function" taking (parameter_sets, preset, seeds, device=...,
+    **{condition: values}) and returning one record per parameter set; ``condition``:
+    the twin's operating-condition keyword and dataset dimension (None for the heap);
+    ``list_dims``: the dimension of each list-valued measure; ``skip``: record keys that
+    are not measures.
+    """
+
+    batch: str
+    condition: str | None
+    list_dims: dict
+    per_condition_key: str | None = None
+
+    def function(self):
+        module, name = self.batch.split(":")
+        return getattr(importlib.import_module(module), name)
+
+
+TWINS = {
+    "heap": TwinAdapter("twins.heap:run_heap_batch", None,
+                        {"angle_of_repose_views_deg": "view", "view_angles_deg": "view"}),
+}
+
+
+def adapter(twin: str) -> TwinAdapter:
+    if twin not in TWINS:
+        raise ValueError(f"twin {twin!r} has no study adapter (known: {sorted(TWINS)})")
+    return TWINS[twin]
+
+
+# ------------------------------------------------------------------------------ provenance
+def git_commit() -> str:
+    try:
+        out = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
+                             cwd=Path(__file__).resolve().parent, timeout=10)
+        return out.stdout.strip() or "unknown"
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+def provenance(spec: StudySpec, preset: str, device_name: str, wall_s: float) -> dict:
+    import warp
+
+    import demwarp
+
+    return {"study": spec.name, "twin": spec.twin, "preset": preset, "design": spec.design,
+            "demwarp_version": demwarp.__version__, "git_commit": git_commit(),
+            "warp_version": warp.__version__, "device": device_name,
+            "host": platform.node(), "seeds": json.dumps(list(spec.seeds)),
+            "date": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+            "wall_time_s": float(wall_s)}
+
+
+# ------------------------------------------------------------------------------ samples
+def sample_table(spec: StudySpec, limit: int | None = None):
+    """The study's samples: design rows x replicate seeds, as (inputs n x d, names,
+    seeds)."""
+    X, names = spec.sample()
+    X = np.asarray(X, float)
+    seeds = np.asarray(spec.seeds, int)
+    Xs = np.repeat(X, len(seeds), axis=0)
+    ss = np.tile(seeds, len(X))
+    if limit is not None:
+        if limit < 1:
+            raise ValueError(f"--limit must be >= 1, got {limit!r}")
+        Xs, ss = Xs[:limit], ss[:limit]
+    return Xs, list(names), ss
+
+
+def _records_to_dataset(records, idx, X, names, seeds, ad: TwinAdapter, conditions) -> xr.Dataset:
+    """One batch's records as a Dataset along ``sample`` (index ``idx``)."""
+    data = {}
+    units = {}
+    for rec in records:
+        for key, unit in (rec.get("units") or {}).items():
+            units.setdefault(key, UNITS_ALIASES.get(unit, unit))
+    for key in units:
+        vals = [rec.get(key, np.nan) for rec in records]
+        dim = ad.list_dims.get(key)
+        if dim is None and any(isinstance(v, (list, tuple, np.ndarray)) for v in vals):
+            dim = ad.condition
+        if dim is None:
+            arr = np.array([np.nan if v is None else v for v in vals], dtype=float)
+            data[key] = (("sample",), arr, {"units": units[key], "long_name": key})
+        else:
+            width = max(len(v) for v in vals if isinstance(v, (list, tuple, np.ndarray)))
+            arr = np.full((len(vals), width), np.nan)
+            for i, v in enumerate(vals):
+                if isinstance(v, (list, tuple, np.ndarray)):
+                    arr[i, : len(v)] = np.array([np.nan if e is None else e for e in v], float)
+            data[key] = (("sample", dim), arr, {"units": units[key], "long_name": key})
+    status = np.array([str(rec.get("status", "ok")) for rec in records], dtype=object)
+    message = np.array([str(rec.get("reason", "") or rec.get("message", "")) for rec in records],
+                       dtype=object)
+    data["status"] = (("sample",), status, {"long_name": "ok, or why a sample has no value"})
+    data["message"] = (("sample",), message, {"long_name": "failure or status message"})
+    data["n_particles"] = (("sample",), np.array([rec.get("n_particles", -1) for rec in records],
+                                                 dtype=np.int64), {"units": "1"})
+    coords = {"sample": ("sample", np.asarray(idx, np.int64)),
+              "seed": ("sample", np.asarray(seeds, np.int64))}
+    for k, name in enumerate(names):
+        coords[name] = ("sample", np.asarray(X[:, k], float))
+    if ad.condition and conditions.get(ad.condition) is not None:
+        coords[ad.condition] = (ad.condition, np.asarray(conditions[ad.condition], float))
+    return xr.Dataset(data, coords=coords)
+
+
+def _failed_record(message: str) -> dict:
+    return {"status": "failed", "message": message}
+
+
+def run_batch(twin: str, preset: str, idx, X, names, seeds, conditions: dict,
+              device: str | None = None) -> xr.Dataset:
+    """Run samples ``idx`` (rows of X) as worlds of one simulation; if that fails, run
+    them one by one so that only the bad ones are lost.  Returns the batch Dataset (with
+    attribute ``device``)."""
+    ad = adapter(twin)
+    fn = ad.function()
+    sets = [dict(zip(names, map(float, row))) for row in X]
+    kw = {ad.condition: conditions[ad.condition]} if ad.condition and \
+        conditions.get(ad.condition) is not None else {}
+    t0 = time.perf_counter()
+    try:
+        records = fn(sets, preset, [int(s) for s in seeds], device=device, **kw)
+    except Exception as batch_error:  # noqa: BLE001 - isolate the failing samples
+        if len(sets) == 1:
+            records = [_failed_record(f"{type(batch_error).__name__}: {batch_error}")]
+        else:
+            records = []
+            for s, seed in zip(sets, seeds):
+                try:
+                    records += fn([s], preset, [int(seed)], device=device, **kw)
+                except Exception as e:  # noqa: BLE001
+                    records.append(_failed_record(f"{type(e).__name__}: {e}"))
+    ds = _records_to_dataset(records, idx, X, names, seeds, ad, conditions)
+    dev = next((str(r["device"]) for r in records if r.get("device")), str(device))
+    ds.attrs.update(device=dev, wall_time_s=time.perf_counter() - t0)
+    return ds
+
+
+# ------------------------------------------------------------------------------ the run
+def _write_atomic(ds: xr.Dataset, path: Path) -> None:
+    tmp = path.with_name(path.name + f".tmp{os.getpid()}")
+    ds.to_netcdf(tmp)
+    os.replace(tmp, path)
+
+
+def default_batch_size(device: str | None) -> int:
+    import warp as wp
+
+    return 256 if wp.get_device(device).is_cuda else 16
+
+
+def run_study(spec: StudySpec, out_dir, *, preset: str | None = None, device: str | None = None,
+              scheduler=None, limit: int | None = None, batch_size: int | None = None,
+              progress: bool = True) -> Path:
+    """Run ``spec`` into ``out_dir`` (resuming whatever is already there) and write
+    ``results.nc``; returns its path.  ``scheduler``: a ``dask.distributed`` address, a
+    ``Client`` or a cluster object (then each batch is a task)."""
+    out = Path(out_dir)
+    (out / "batches").mkdir(parents=True, exist_ok=True)
+    preset = preset or spec.preset
+    X, names, seeds = sample_table(spec, limit)
+    n = len(X)
+    size = int(batch_size or default_batch_size(device))
+    if size < 1:
+        raise ValueError(f"batch size must be >= 1, got {size!r}")
+    starts = list(range(0, n, size))
+    path_of = {k: out / "batches" / f"b{k // size:05d}.nc" for k in starts}
+    (out / "study.toml").write_text(spec.to_toml())
+    todo = [k for k in starts if not path_of[k].exists()]
+    conditions = dict(spec.conditions)
+
+    def args_of(k):
+        sl = slice(k, min(k + size, n))
+        return (spec.twin, preset, np.arange(n)[sl], X[sl], names, seeds[sl], conditions, device)
+
+    t0 = time.perf_counter()
+    bar = _progress(n, n - sum(min(size, n - k) for k in todo), progress)
+    if scheduler is None:
+        for k in todo:
+            ds = run_batch(*args_of(k))
+            _write_atomic(ds, path_of[k])
+            bar.update(ds.sizes["sample"])
+    else:
+        from dask.distributed import Client, as_completed
+
+        client = scheduler if isinstance(scheduler, Client) else Client(scheduler)
+        futures = {client.submit(run_batch, *args_of(k), pure=False): k for k in todo}
+        for fut in as_completed(futures):
+            ds = fut.result()
+            _write_atomic(ds, path_of[futures[fut]])
+            bar.update(ds.sizes["sample"])
+        if client is not scheduler:
+            client.close()
+    bar.close()
+    return merge_batches(spec, out, preset, [path_of[k] for k in starts],
+                         time.perf_counter() - t0)
+
+
+def merge_batches(spec: StudySpec, out: Path, preset: str, paths, wall_s: float) -> Path:
+    parts = []
+    devices = set()
+    total = 0.0
+    for p in paths:
+        with xr.open_dataset(p) as d:
+            parts.append(d.load())
+            devices.add(d.attrs.get("device", "unknown"))
+            total += float(d.attrs.get("wall_time_s", 0.0))
+    ds = xr.concat(parts, dim="sample", data_vars="all", coords="minimal", join="outer",
+                   combine_attrs="override")
+    ds.attrs = {}
+    ds = ds.sortby("sample")
+    for k in ("status", "message"):
+        ds[k] = ds[k].astype(str)
+    ds.attrs.update(provenance(spec, preset, ", ".join(sorted(devices)), total))
+    ds.attrs["wall_time_this_run_s"] = float(wall_s)
+    path = out / "results.nc"
+    _write_atomic(ds, path)
+    return path
+
+
+class _NoBar:
+    def update(self, k):
+        pass
+
+    def close(self):
+        pass
+
+
+def _progress(total: int, done: int, enabled: bool):
+    if not enabled:
+        return _NoBar()
+    from tqdm import tqdm
+
+    return tqdm(total=total, initial=done, unit="sample", desc="study", smoothing=0.1)

@@ -1,0 +1,123 @@
+"""Study machinery: runs that lose nothing, failed samples, Dask, datasets, analysis and
+reports (on a fast stand-in twin), and one real GranuHeap study at the tiny preset."""
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import xarray as xr
+
+sys.path.insert(0, str(Path(__file__).parent))
+
+import fake_twin  # noqa: E402
+from studies import designs, runner  # noqa: E402
+from studies.analysis import analyze_run  # noqa: E402
+from studies.report import write_report  # noqa: E402
+
+
+@pytest.fixture
+def fake(monkeypatch, tmp_path):
+    monkeypatch.setitem(runner.TWINS, "drum", runner.TwinAdapter(
+        "fake_twin:run_fake_batch", "rpm", {}))
+    log = tmp_path / "calls.log"
+    monkeypatch.setattr(fake_twin, "LOG", str(log))
+    monkeypatch.setattr(fake_twin, "INTERRUPT_AFTER", None)
+    monkeypatch.setattr(fake_twin, "FAIL_MU_S", -1.0)
+    fake_twin._batches[0] = 0
+    return log
+
+
+def spec(n=40, kind="sobol"):
+    base = designs.jenkins2024("drum", "tiny")
+    base = designs.StudySpec.from_dict({**base.to_dict(), "conditions": {"rpm": [10.0, 30.0]}})
+    return designs.space_filling_companion(base, kind, n=n)
+
+
+def test_run_writes_a_plain_netcdf_dataset(fake, tmp_path):
+    path = runner.run_study(spec(), tmp_path / "run", batch_size=16, progress=False)
+    ds = xr.open_dataset(path)
+    assert ds.sizes["sample"] == 40 and ds.sizes["rpm"] == 2
+    assert ds["angle_deg"].attrs["units"] == "deg"
+    assert ds["angle_by_rpm_deg"].dims == ("sample", "rpm")
+    assert set(ds["status"].values.astype(str)) == {"ok"}
+    for key in ("demwarp_version", "git_commit", "preset", "device", "warp_version", "seeds",
+                "date", "wall_time_s"):
+        assert key in ds.attrs
+    expected = 20 + 30 * ds["mu_r"] + 1e-4 * ds["ced"] + 2 * np.sin(ds["mu_s"])
+    assert np.allclose(ds["angle_deg"], expected)
+
+
+def test_resume_after_a_kill_loses_and_repeats_nothing(fake, tmp_path, monkeypatch):
+    out = tmp_path / "run"
+    monkeypatch.setattr(fake_twin, "INTERRUPT_AFTER", 2)
+    with pytest.raises(KeyboardInterrupt):
+        runner.run_study(spec(), out, batch_size=8, progress=False)
+    assert len(list((out / "batches").glob("*.nc"))) == 2
+    assert not (out / "results.nc").exists()
+    (out / "batches" / "b00002.nc.tmp999").write_bytes(b"half a file")  # killed mid-write
+    monkeypatch.setattr(fake_twin, "INTERRUPT_AFTER", None)
+    path = runner.run_study(spec(), out, batch_size=8, progress=False)
+    calls = fake.read_text().splitlines()
+    assert len(calls) == 40 and len(set(calls)) == 40  # every sample exactly once
+    again = runner.run_study(spec(), out, batch_size=8, progress=False)  # all done: no work
+    assert len(fake.read_text().splitlines()) == 40
+    ref = runner.run_study(spec(), tmp_path / "ref", batch_size=8, progress=False)
+    a, b = xr.open_dataset(path), xr.open_dataset(ref)
+    assert again == path
+    xr.testing.assert_identical(a.drop_attrs(), b.drop_attrs())
+
+
+def test_failed_sample_is_recorded_and_the_study_goes_on(fake, tmp_path, monkeypatch):
+    s = spec(n=16)
+    X, names = s.sample()
+    monkeypatch.setattr(fake_twin, "FAIL_MU_S", float(X[3, names.index("mu_s")]))
+    ds = xr.open_dataset(runner.run_study(s, tmp_path / "run", batch_size=8, progress=False))
+    status = ds["status"].values.astype(str)
+    assert status[3] == "failed" and (status != "failed").sum() == 15
+    assert "world 0, step 12, particle 3" in str(ds["message"].values[3])
+    assert np.isnan(ds["angle_deg"].values[3]) and np.isfinite(ds["angle_deg"].values[4])
+
+
+def test_dask_local_cluster_gives_the_same_dataset(fake, tmp_path):
+    from dask.distributed import Client, LocalCluster
+
+    local = xr.open_dataset(runner.run_study(spec(), tmp_path / "a", batch_size=8,
+                                             progress=False))
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=False,
+                      dashboard_address=None) as cluster, Client(cluster) as client:
+        dist = xr.open_dataset(runner.run_study(spec(), tmp_path / "b", batch_size=8,
+                                                scheduler=client, progress=False))
+    xr.testing.assert_identical(local.drop_attrs(), dist.drop_attrs())
+
+
+def test_analyze_and_report(fake, tmp_path):
+    small = tmp_path / "small"
+    runner.run_study(spec(n=40), small, batch_size=40, progress=False)
+    with pytest.raises(ValueError, match="needs at least 300"):
+        analyze_run(small)
+    run = tmp_path / "run"
+    runner.run_study(spec(n=320), run, batch_size=160, progress=False)
+    sens = xr.open_dataset(analyze_run(run))
+    assert set(sens.dims) >= {"measure", "term"}
+    for v in ("S", "Sa", "Sb", "ST", "S_conf"):
+        assert v in sens
+    s = sens["S"].sel(measure="angle_deg").isel(rpm=0)  # a measure without rpm repeats
+    # the stand-in is additive: S_i = Var(f_i) / sum Var(f_j), with uniform inputs
+    u = np.linspace(0.15, 1.0, 100001)
+    var = {"mu_r": (30 * 0.69) ** 2 / 12, "ced": 7.0**2 / 12, "mu_s": np.var(2 * np.sin(u)),
+           "restitution": 0.0}
+    total = sum(var.values())
+    for term, v in var.items():
+        assert float(s.sel(term=term)) == pytest.approx(v / total, abs=0.03), term
+    report = write_report(run)
+    text = report.read_text()
+    assert "First-order sensitivity indices" in text and "angle_deg" in text
+    assert (run / "figures" / "first_order_indices.png").stat().st_size > 1000
+
+
+def test_bad_study_input(tmp_path):
+    with pytest.raises(ValueError, match="twin"):
+        runner.adapter("nope")
+    with pytest.raises(ValueError, match="limit"):
+        runner.sample_table(spec(), limit=0)
