@@ -278,3 +278,20 @@ def test_vtk_snapshot_round_trip(tmp_path):
     with pytest.raises(ValueError, match="not a legacy VTK"):
         (tmp_path / "bad.vtk").write_text("hello\n")
         io.read_vtk(tmp_path / "bad.vtk")
+
+
+def test_wall_cohesion_is_an_option_off_by_default():
+    """A sphere pressed against a ceiling: with wall cohesion on (and strong) it stays;
+    by default (the reference twins' choice) it falls."""
+    ceiling = Wall.plane([0, 0, 0.01], [0, 0, -1])
+    dn = 0.02 * R
+    law = ContactLaw(0.5, 0.5, 0.0, 2e6)
+    stays = {}
+    for cohesion in (False, True):
+        b = ModelBuilder()
+        b.add_world([[0, 0, 0.01 - R + dn]], [R], material=MAT, law=law, walls=[ceiling],
+                    wall_law=law.with_(cohesion=cohesion), box=BOX)
+        sim = Simulation(b.finalize(), dt=1e-6)
+        sim.run(0.01)
+        stays[cohesion] = sim.positions()[0, 2] > 0.01 - R - 1e-5
+    assert stays == {False: False, True: True}
