@@ -66,6 +66,8 @@ def kernels_for(precision: str) -> SimpleNamespace:
 
 def _build(S):  # noqa: C901 - one closure per precision holds every kernel
     V = wp.types.vector(3, S)
+    # forward simulation only: no adjoint code (halves compile time)
+    wp.set_module_options({"enable_backward": False})
 
     @wp.struct
     class Law:
@@ -90,28 +92,28 @@ def _build(S):  # noqa: C901 - one closure per precision holds every kernel
 
     # ------------------------------------------------------------------ contact law
     @wp.func
-    def hertz_normal(law: Law, dn: S, vn: S, rstar: S, mstar: S):
-        """Total normal force (elastic + damping, positive repulsive) and elastic part."""
-        root = wp.sqrt(rstar * dn)
+    def hertz_normal(law: Law, dn: S, vn: S, root: S, mstar: S):
+        """Total normal force (elastic + damping, positive repulsive) and the elastic
+        part; ``root`` = sqrt(R* dn)."""
         kn = S(4.0 / 3.0) * law.ystar * root
-        sn = S(2.0) * law.ystar * root
-        gamma_n = -S(_DAMP) * law.beta * wp.sqrt(sn * mstar)
+        gamma_n = -S(_DAMP) * law.beta * wp.sqrt(S(2.0) * law.ystar * root * mstar)
         return kn * dn - gamma_n * vn, kn * dn
 
     @wp.func
-    def mindlin_tangential(law: Law, dn: S, rstar: S, mstar: S, vt: V, n: V, xi: V,
-                           fn: S, dt: S):
-        """Tangential force and updated history (Mindlin spring, damping, Coulomb cap)."""
-        kt = S(8.0) * law.gstar * wp.sqrt(rstar * dn)
+    def mindlin_tangential(law: Law, root: S, mstar: S, vt: V, n: V, xi: V, fn: S, dt: S):
+        """Tangential force and updated history (Mindlin spring, damping, Coulomb cap);
+        ``root`` = sqrt(R* dn)."""
+        kt = S(8.0) * law.gstar * root
         gamma_t = -S(_DAMP) * law.beta * wp.sqrt(kt * mstar)
         h = xi + vt * dt
         h = h - wp.dot(h, n) * n
-        spring = kt * wp.length(h)
+        h_len = wp.length(h)
+        spring = kt * h_len
         cap = law.mu_s * wp.abs(fn)
         ft = -kt * h - gamma_t * vt
         if spring > cap:
             if spring > S(0.0):
-                ft = h * (-cap / wp.length(h))
+                ft = h * (-cap / h_len)
                 h = ft * (-S(1.0) / kt)
             else:
                 ft = V()
@@ -140,8 +142,9 @@ def _build(S):  # noqa: C901 - one closure per precision holds every kernel
         the CDT lever: R* between particles, R - dn/2 against a wall (as LIGGGHTS)."""
         vn = wp.dot(v, n)
         vt = v - vn * n - wp.cross(wr, n)
-        fn, fn_el = hertz_normal(law, dn, vn, rstar, mstar)
-        ft, h = mindlin_tangential(law, dn, rstar, mstar, vt, n, xi, fn, dt)
+        root = wp.sqrt(rstar * dn)
+        fn, fn_el = hertz_normal(law, dn, vn, root, mstar)
+        ft, h = mindlin_tangential(law, root, mstar, vt, n, xi, fn, dt)
         m_roll = cdt_rolling(law, fn_el, roll_arm, w_roll, n)
         f = (fn - law.ced * area) * n + ft
         return f, ft, -m_roll, h
