@@ -284,7 +284,7 @@ def lattice_fill(n: int, diameters: np.ndarray, *, center_xy=(0.0, 0.0), radius:
         raise ValueError(f"cylinder radius {radius!r} m is smaller than one particle")
     g = np.arange(-m, m + 1) * a
     gx, gy = np.meshgrid(g, g, indexing="ij")
-    keep = np.hypot(gx, gy) <= radius - half - jitter * a
+    keep = np.hypot(gx, gy) <= radius - half - math.sqrt(2.0) * jitter * a
     layer = np.stack([gx[keep], gy[keep]], axis=1)
     if len(layer) == 0:
         raise ValueError(f"cylinder radius {radius!r} m holds no lattice site")
