@@ -38,26 +38,67 @@ UNITS_ALIASES = {"J m-3": "J/m^3"}
 class TwinAdapter:
     """How a study calls a twin and lays its records out as a dataset.
 
-    ``batch``: "module:function" taking (parameter_sets, preset, seeds, device=...,
-    **{condition: values}) and returning one record per parameter set; ``condition``:
-    the twin's operating-condition keyword and dataset dimension (None for the heap);
-    ``list_dims``: the dimension of each list-valued measure; ``skip``: record keys that
-    are not measures.
+    ``batch``: "module:function" called as (parameter_sets, preset=, seeds=, device=,
+    {condition}=values) and returning one record per parameter set; ``condition``: the
+    twin's operating-condition keyword, also the dataset dimension (None for the heap);
+    ``flatten``: record -> {measure: (value or list, units, dimension or None)}.
     """
 
     batch: str
     condition: str | None
-    list_dims: dict
-    per_condition_key: str | None = None
+    flatten: object
 
     def function(self):
         module, name = self.batch.split(":")
         return getattr(importlib.import_module(module), name)
 
 
+def _units(rec, key, default="1"):
+    u = (rec.get("units") or {}).get(key, default)
+    return UNITS_ALIASES.get(u, u)
+
+
+def flatten_generic(rec: dict, list_dim: str | None = None) -> dict:
+    """Every key that the record gives units for: scalars, and lists along
+    ``list_dim``."""
+    out = {}
+    for key in rec.get("units") or {}:
+        if key in rec and not key.startswith("parameters."):
+            val = rec[key]
+            if isinstance(val, (int, float)) or val is None:
+                out[key] = (val, _units(rec, key), None)
+            elif isinstance(val, (list, tuple, np.ndarray)) and list_dim:
+                out[key] = (list(val), _units(rec, key), list_dim)
+    return out
+
+
+HEAP_MEASURES = ("angle_of_repose_deg", "angle_of_repose_std_deg", "heap_height_mm",
+                 "heap_mass_g", "runoff_mass_g", "fill_mass_g", "fill_level_mm",
+                 "bulk_density_kg_m3")
+
+
+def flatten_heap(rec: dict) -> dict:
+    out = {k: (rec.get(k), _units(rec, k), None) for k in HEAP_MEASURES if k in rec}
+    if "angle_of_repose_views_deg" in rec:
+        out["angle_of_repose_views_deg"] = (rec["angle_of_repose_views_deg"], "deg", "view")
+    return out
+
+
+DRUM_MEASURES = ("dynamic_angle_deg", "cohesive_index", "cohesive_index_mm", "cubic_a",
+                 "cubic_b", "cubic_c", "cubic_d", "cubic_rmse_px", "spinup_s")
+
+
+def flatten_drum(rec: dict) -> dict:
+    res = rec.get("results") or []
+    out = {k: ([r.get(k) for r in res], _units(rec, f"results.{k}"), "rpm")
+           for k in DRUM_MEASURES}
+    out["steady"] = ([float(bool(r.get("steady"))) for r in res], "1", "rpm")
+    return out
+
+
 TWINS = {
-    "heap": TwinAdapter("twins.heap:run_heap_batch", None,
-                        {"angle_of_repose_views_deg": "view", "view_angles_deg": "view"}),
+    "heap": TwinAdapter("twins.heap:run_heap_batch", None, flatten_heap),
+    "drum": TwinAdapter("twins.drum:run_drum_batch", "rpm", flatten_drum),
 }
 
 
@@ -108,26 +149,25 @@ def sample_table(spec: StudySpec, limit: int | None = None):
 
 def _records_to_dataset(records, idx, X, names, seeds, ad: TwinAdapter, conditions) -> xr.Dataset:
     """One batch's records as a Dataset along ``sample`` (index ``idx``)."""
+    flat = [ad.flatten(rec) if rec.get("status") != "failed" else {} for rec in records]
+    layout = {}
+    for f in flat:
+        for key, (val, unit, dim) in f.items():
+            width = len(val) if dim else 0
+            old = layout.get(key, (unit, dim, 0))
+            layout[key] = (unit, dim, max(old[2], width))
     data = {}
-    units = {}
-    for rec in records:
-        for key, unit in (rec.get("units") or {}).items():
-            units.setdefault(key, UNITS_ALIASES.get(unit, unit))
-    for key in units:
-        vals = [rec.get(key, np.nan) for rec in records]
-        dim = ad.list_dims.get(key)
-        if dim is None and any(isinstance(v, (list, tuple, np.ndarray)) for v in vals):
-            dim = ad.condition
-        if dim is None:
-            arr = np.array([np.nan if v is None else v for v in vals], dtype=float)
-            data[key] = (("sample",), arr, {"units": units[key], "long_name": key})
-        else:
-            width = max(len(v) for v in vals if isinstance(v, (list, tuple, np.ndarray)))
-            arr = np.full((len(vals), width), np.nan)
-            for i, v in enumerate(vals):
-                if isinstance(v, (list, tuple, np.ndarray)):
-                    arr[i, : len(v)] = np.array([np.nan if e is None else e for e in v], float)
-            data[key] = (("sample", dim), arr, {"units": units[key], "long_name": key})
+    for key, (unit, dim, width) in layout.items():
+        arr = np.full((len(records), width) if dim else len(records), np.nan)
+        for i, f in enumerate(flat):
+            if key in f:
+                val = f[key][0]
+                if dim:
+                    arr[i, : len(val)] = [np.nan if v is None else float(v) for v in val]
+                else:
+                    arr[i] = np.nan if val is None else float(val)
+        data[key] = ((("sample", dim) if dim else ("sample",)), arr,
+                     {"units": unit, "long_name": key.replace("_", " ")})
     status = np.array([str(rec.get("status", "ok")) for rec in records], dtype=object)
     message = np.array([str(rec.get("reason", "") or rec.get("message", "")) for rec in records],
                        dtype=object)
@@ -160,7 +200,7 @@ def run_batch(twin: str, preset: str, idx, X, names, seeds, conditions: dict,
         conditions.get(ad.condition) is not None else {}
     t0 = time.perf_counter()
     try:
-        records = fn(sets, preset, [int(s) for s in seeds], device=device, **kw)
+        records = fn(sets, preset=preset, seeds=[int(s) for s in seeds], device=device, **kw)
     except Exception as batch_error:  # noqa: BLE001 - isolate the failing samples
         if len(sets) == 1:
             records = [_failed_record(f"{type(batch_error).__name__}: {batch_error}")]
@@ -168,7 +208,7 @@ def run_batch(twin: str, preset: str, idx, X, names, seeds, conditions: dict,
             records = []
             for s, seed in zip(sets, seeds):
                 try:
-                    records += fn([s], preset, [int(seed)], device=device, **kw)
+                    records += fn([s], preset=preset, seeds=[int(seed)], device=device, **kw)
                 except Exception as e:  # noqa: BLE001
                     records.append(_failed_record(f"{type(e).__name__}: {e}"))
     ds = _records_to_dataset(records, idx, X, names, seeds, ad, conditions)

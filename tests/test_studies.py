@@ -19,7 +19,7 @@ from studies.report import write_report  # noqa: E402
 @pytest.fixture
 def fake(monkeypatch, tmp_path):
     monkeypatch.setitem(runner.TWINS, "drum", runner.TwinAdapter(
-        "fake_twin:run_fake_batch", "rpm", {}))
+        "fake_twin:run_fake_batch", "rpm", lambda rec: runner.flatten_generic(rec, "rpm")))
     log = tmp_path / "calls.log"
     monkeypatch.setattr(fake_twin, "LOG", str(log))
     monkeypatch.setattr(fake_twin, "INTERRUPT_AFTER", None)
