@@ -110,6 +110,9 @@ def _study(argv) -> int:
     r.add_argument("--preset", default=None)
     r.add_argument("--out", default=None, help="run folder (default runs/NAME)")
     r.add_argument("--scheduler", default=None, help="dask.distributed scheduler address")
+    r.add_argument("--workers", type=int, default=None,
+                   help="run on a local Dask cluster of this many single-threaded worker "
+                        "processes (Warp runs each CPU kernel on one core)")
     r.add_argument("--limit", type=int, default=None, help="run only the first N samples")
     r.add_argument("--device", default=None)
     r.add_argument("--batch-size", type=int, default=None, help="samples per simulation")
@@ -123,12 +126,24 @@ def _study(argv) -> int:
 
         specs = study_specs(args.name, args.twin, args.preset)
         out = Path(args.out or Path("runs") / args.name)
-        for twin, spec in specs.items():
-            folder = out if len(specs) == 1 else out / twin
-            path = run_study(spec, folder, preset=args.preset, device=args.device,
-                             scheduler=args.scheduler, limit=args.limit,
-                             batch_size=args.batch_size, progress=not args.no_progress)
-            print(f"{spec.name}: {path}")
+        scheduler, cluster = args.scheduler, None
+        if args.workers and not scheduler:
+            from dask.distributed import Client, LocalCluster
+
+            cluster = LocalCluster(n_workers=args.workers, threads_per_worker=1,
+                                   processes=True, dashboard_address=None)
+            scheduler = Client(cluster)
+        try:
+            for twin, spec in specs.items():
+                folder = out if len(specs) == 1 else out / twin
+                path = run_study(spec, folder, preset=args.preset, device=args.device,
+                                 scheduler=scheduler, limit=args.limit,
+                                 batch_size=args.batch_size, progress=not args.no_progress)
+                print(f"{spec.name}: {path}")
+        finally:
+            if cluster is not None:
+                scheduler.close()
+                cluster.close()
         return 0
     if args.action == "analyze":
         from .analysis import analyze_run

@@ -368,25 +368,31 @@ def pour_tube(counts, sizes: SizeDistribution, material: Material, laws, seeds, 
 
 
 def surface_height(positions, radii, *, tube_radius: float, cell: float,
-                   center_xy=(0.0, 0.0)) -> float:
+                   center_xy=(0.0, 0.0), groups=None, n_groups: int | None = None):
     """Mean height [m] of a granular bed's top surface in a vertical tube: the cross-
     section is cut into square cells of side ``cell`` (those whose centre lies inside the
     tube), the top of the highest sphere in each cell is its height (0 for an empty cell),
-    and the heights are averaged over the cells."""
-    p = np.asarray(positions, float)
-    r = np.asarray(radii, float)
+    and the heights are averaged over the cells.
+
+    With ``groups`` (an integer per sphere, e.g. its world, in 0..n_groups-1) the spheres
+    are separate beds in identical tubes and an array of n_groups heights is returned."""
+    p = np.asarray(positions, float).reshape(-1, 3)
+    r = np.asarray(radii, float).reshape(-1)
+    single = groups is None
+    g_id = np.zeros(len(r), int) if single else np.asarray(groups, int).reshape(-1)
+    ng = 1 if single else int(n_groups if n_groups is not None else (g_id.max(initial=-1) + 1))
     m = int(math.ceil(tube_radius / cell))
     g = (np.arange(-m, m) + 0.5) * cell
     cx, cy = np.meshgrid(g, g, indexing="ij")
-    inside = np.hypot(cx, cy) <= tube_radius
-    if p.size == 0:
-        return 0.0
-    ix = np.floor((p[:, 0] - center_xy[0]) / cell).astype(int) + m
-    iy = np.floor((p[:, 1] - center_xy[1]) / cell).astype(int) + m
-    ok = (ix >= 0) & (ix < 2 * m) & (iy >= 0) & (iy < 2 * m)
-    top = np.zeros((2 * m, 2 * m))
-    np.maximum.at(top, (ix[ok], iy[ok]), p[ok, 2] + r[ok])
-    return float(top[inside].mean())
+    inside = (np.hypot(cx, cy) <= tube_radius).ravel()
+    top = np.zeros((ng, (2 * m) ** 2))
+    if len(r):
+        ix = np.floor((p[:, 0] - center_xy[0]) / cell).astype(int) + m
+        iy = np.floor((p[:, 1] - center_xy[1]) / cell).astype(int) + m
+        ok = (ix >= 0) & (ix < 2 * m) & (iy >= 0) & (iy < 2 * m)
+        np.maximum.at(top, (g_id[ok], ix[ok] * 2 * m + iy[ok]), p[ok, 2] + r[ok])
+    h = top[:, inside].mean(axis=1)
+    return float(h[0]) if single else h
 
 
 def world_snapshot(sim, world: int) -> dict:
