@@ -149,6 +149,8 @@ class Simulation:
     # ------------------------------------------------------------------ set-up
     def _setup_worlds(self):
         m, kern, dev = self.model, self.kern, self.device
+        # the walls as they move in this simulation (the Model keeps the initial ones)
+        self.world_walls = [list(w.walls) for w in m.worlds]
         S, V = kern.scalar, kern.vec
         pp = []
         for w in range(m.n_worlds):
@@ -233,7 +235,7 @@ class Simulation:
         worlds = range(self.model.n_worlds) if world is None else [world]
         step = self.steps
         for w in worlds:
-            walls = self.model.worlds[w].walls
+            walls = self.world_walls[w]
             if not 0 <= k < len(walls):
                 raise ValueError(f"world {w} has no wall slot {k}")
             now = self.wall_origin(w, k) if origin is None else np.asarray(origin, float)

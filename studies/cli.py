@@ -82,7 +82,7 @@ QUICK_SAMPLES = 320
 def study_specs(name: str, twin: str | None, preset: str | None) -> dict:
     """The specs a ``study run`` argument names, keyed by twin: a TOML file, a built-in
     (``jenkins2024``, ``jenkins2024-sobol``, ``jenkins2024-lhs``: every twin unless
-    ``--twin``), or ``quick`` (the main job: the GranuHeap twin at the ``tiny`` preset, a
+    ``--twin``), or ``quick`` (the main job: the GranuHeap twin at the ``micro`` preset, a
     Sobol design of 320 samples over the Table 2 ranges)."""
     from pathlib import Path
 
@@ -92,7 +92,7 @@ def study_specs(name: str, twin: str | None, preset: str | None) -> dict:
         spec = designs.StudySpec.from_toml(name)
         return {spec.twin: spec}
     if name == "quick":
-        base = designs.jenkins2024(twin or "heap", preset or "tiny")
+        base = designs.jenkins2024(twin or "heap", preset or "micro")
         return {base.twin: designs.space_filling_companion(base, "sobol", n=QUICK_SAMPLES)}
     twins = [twin] if twin else list(designs.TWINS)
     return {t: designs.builtin_spec(name, t, preset or "paper") for t in twins}

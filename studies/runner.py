@@ -96,8 +96,29 @@ def flatten_drum(rec: dict) -> dict:
     return out
 
 
+FLOW_PER_ORIFICE = ("mass_flow_g_s", "flowing", "clogged", "discharged_g", "v_top_mm_s",
+                    "flowing_density_kg_m3")
+FLOW_SCALARS = ("bulk_density_kg_m3", "flowing_density_mean_kg_m3", "beverloo_C",
+                "beverloo_C_err", "beverloo_Dmin_mm", "beverloo_Dmin_err_mm", "beverloo_c",
+                "beverloo_k", "beverloo_c_flowing", "beverloo_k_flowing", "beverloo_n_flowing",
+                "fill_mass_g")
+
+
+def flatten_flow(rec: dict) -> dict:
+    """Per-orifice lists along ``orifice_mm`` (flags as 0/1) and the per-sample
+    Beverloo fits (NaN where fewer than three orifices flow)."""
+    out = {k: ([float(v) if v is not None else None for v in rec[k]], _units(rec, k),
+               "orifice_mm") for k in FLOW_PER_ORIFICE if k in rec}
+    for k in ("flowing", "clogged"):
+        if k in out:
+            out[k] = (out[k][0], "1", "orifice_mm")
+    out.update({k: (rec.get(k), _units(rec, k), None) for k in FLOW_SCALARS if k in rec})
+    return out
+
+
 TWINS = {
     "heap": TwinAdapter("twins.heap:run_heap_batch", None, flatten_heap),
+    "flow": TwinAdapter("twins.flow:run_flow_batch", "orifice_mm", flatten_flow),
     "drum": TwinAdapter("twins.drum:run_drum_batch", "rpm", flatten_drum),
 }
 

@@ -92,6 +92,15 @@ PRESETS = {
         "at 10 px/mm: under a minute on one CPU core, for tests and quick looks",
         C.narrow_distribution(3.0e-3), dt=4.0e-5, fill_level=0.015, lift_speed=0.025,
         fill_time_limit=1.0, time_limit=3.0, rest_speed=0.010, px_per_m=10000.0),
+    "micro": HeapPreset(
+        "micro",
+        "4 mm spheres (3.6-4.4 mm, 5 classes), fill 12 mm nominal (about 260 spheres), "
+        "dt 5.3e-5 s (0.38 Rayleigh times, the paper's fraction), lift 40 mm/s, rest below "
+        "12 mm/s, time limits 0.8 s / 2 s, silhouettes at 8 px/mm: a heap a few spheres "
+        "high, for the main job's pipeline demonstration (hundreds of samples in minutes "
+        "on a laptop CPU); its angles are trends only",
+        C.narrow_distribution(4.0e-3), dt=5.3e-5, fill_level=0.012, lift_speed=0.040,
+        fill_time_limit=0.8, time_limit=2.0, rest_speed=0.012, px_per_m=8000.0),
 }
 
 
