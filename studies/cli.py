@@ -120,7 +120,23 @@ def _study(argv) -> int:
     for action in ("analyze", "report"):
         a = sub.add_parser(action)
         a.add_argument("dir")
+    c = sub.add_parser("compare", help="first-order indices of a grid run against a "
+                                       "space-filling run of the same ranges")
+    c.add_argument("grid_dir")
+    c.add_argument("space_dir")
     args = p.parse_args(argv)
+    if args.action == "compare":
+        import xarray as xr
+
+        from .sensitivity import compare_designs, format_comparison
+
+        a, b = (xr.open_dataset(Path(d) / "sensitivity.nc") for d in (args.grid_dir, args.space_dir))
+        text = format_comparison(compare_designs(a, b))
+        (Path(args.grid_dir) / "design_comparison.md").write_text(
+            f"# RS-HDMR first-order indices: {args.grid_dir} (grid) against "
+            f"{args.space_dir} (space-filling)\n\n{text}\n")
+        print(text)
+        return 0
     if args.action == "run":
         from .runner import run_study
 

@@ -121,3 +121,20 @@ def test_bad_study_input(tmp_path):
         runner.adapter("nope")
     with pytest.raises(ValueError, match="limit"):
         runner.sample_table(spec(), limit=0)
+
+
+def test_grid_against_space_filling_is_reported(fake, tmp_path, capsys):
+    from studies.cli import main
+
+    base = designs.jenkins2024("drum", "tiny")
+    base = designs.StudySpec.from_dict({**base.to_dict(), "conditions": {"rpm": [10.0]}})
+    grid, space = tmp_path / "grid", tmp_path / "space"
+    runner.run_study(base, grid, batch_size=400, progress=False)
+    runner.run_study(designs.space_filling_companion(base, "sobol"), space, batch_size=400,
+                     progress=False)
+    assert xr.open_dataset(grid / "results.nc").sizes["sample"] == 756
+    for d in (grid, space):
+        analyze_run(d)
+    assert main(["study", "compare", str(grid), str(space)]) == 0
+    text = (grid / "design_comparison.md").read_text()
+    assert "mu_r" in text and "angle_deg" in text
