@@ -29,7 +29,10 @@ def analyze_run(run_dir, **rs_hdmr_kwargs) -> Path:
         raise ValueError(f"{n_ok} usable samples in {path} (of {ds.sizes['sample']}): RS-HDMR "
                          f"(SALib) needs at least {MIN_SAMPLES}; run more samples")
     names = _inputs(ds)
-    measures = [m for m in measures_of(ds) if not m.startswith("view_angles")
+    # bulk measures: per sample, or per operating condition (rpm, orifice); the raw
+    # per-view or per-image values behind a measure are not analysed on their own
+    conditions = {d for d in ds.dims if d in ("rpm", "orifice_mm")}
+    measures = [m for m in measures_of(ds) if set(ds[m].dims) <= {"sample"} | conditions
                 and float(ds[m].std()) > 0]
     sens = analyze_dataset(ds, names, measures, **rs_hdmr_kwargs)
     sens.attrs.update({k: v for k, v in ds.attrs.items() if isinstance(v, (str, int, float))})

@@ -95,11 +95,12 @@ PRESETS = {
     "micro": HeapPreset(
         "micro",
         "4 mm spheres (3.6-4.4 mm, 5 classes), fill 12 mm nominal (about 260 spheres), "
-        "dt 5.3e-5 s (0.38 Rayleigh times, the paper's fraction), lift 40 mm/s, rest below "
+        "dt 4.5e-5 s (0.32 Rayleigh times: at the paper's 0.38, 3 of 320 samples with "
+        "e <= 0.16, mu_s >= 0.96 and CED >= 2.7e4 went unstable), lift 40 mm/s, rest below "
         "12 mm/s, time limits 0.8 s / 2 s, silhouettes at 8 px/mm: a heap a few spheres "
         "high, for the main job's pipeline demonstration (hundreds of samples in minutes "
         "on a laptop CPU); its angles are trends only",
-        C.narrow_distribution(4.0e-3), dt=5.3e-5, fill_level=0.012, lift_speed=0.040,
+        C.narrow_distribution(4.0e-3), dt=4.5e-5, fill_level=0.012, lift_speed=0.040,
         fill_time_limit=0.8, time_limit=2.0, rest_speed=0.012, px_per_m=8000.0),
 }
 
