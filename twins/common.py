@@ -109,7 +109,11 @@ def seed_list(seeds, n: int) -> list[int]:
         raise ValueError(f"{len(seeds)} seeds for {n} parameter sets")
     out = []
     for s in seeds:
-        if isinstance(s, bool) or int(s) != s or int(s) < 0:
+        try:
+            ok = not isinstance(s, bool) and int(s) == s and int(s) >= 0
+        except (TypeError, ValueError, OverflowError):
+            ok = False
+        if not ok:
             raise ValueError(f"seed must be a non-negative integer, got {s!r}")
         out.append(int(s))
     return out
@@ -410,10 +414,12 @@ def world_snapshot(sim, world: int) -> dict:
 # Command line
 # ----------------------------------------------------------------------------------
 def add_common_arguments(parser: argparse.ArgumentParser, presets: dict,
-                         default: str = "paper") -> argparse.ArgumentParser:
-    """The options every twin takes."""
+                         default: str = "paper", *, preset_help: str | None = None,
+                         out_help: str | None = None) -> argparse.ArgumentParser:
+    """The options every twin takes (``preset_help`` and ``out_help`` replace the default
+    help of ``--preset`` and ``--out``)."""
     parser.add_argument("--preset", default=default, choices=list(presets),
-                        help="fidelity preset (default %(default)s)")
+                        help=preset_help or "fidelity preset (default %(default)s)")
     parser.add_argument("--cor", type=float, default=None, metavar="E",
                         help=f"coefficient of restitution in (0, 1] "
                              f"(default {DEFAULT_PARAMETERS['restitution']})")
@@ -429,7 +435,8 @@ def add_common_arguments(parser: argparse.ArgumentParser, presets: dict,
     parser.add_argument("--json", action="store_true",
                         help="print one JSON object (and nothing else) on stdout")
     parser.add_argument("--out", default=None, metavar="DIR",
-                        help="also write figures and the final particles (VTK) to DIR")
+                        help=out_help or "also write figures and the final particles (VTK) "
+                                         "to DIR")
     return parser
 
 

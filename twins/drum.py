@@ -80,8 +80,8 @@ Public API
 :func:`run_drum` (one parameter set, several rpm), :func:`run_drum_batch` (several
 parameter sets x several rpm as the worlds of one simulation), :func:`write_outputs`
 (PNG figures), :func:`cli` (``demwarp twin drum ...``), :data:`PRESETS`,
-:func:`get_preset`. The helpers (parameter checks, record, JSON) are small functions named
-for what they do, so that they can move to a module shared by the twins.
+:func:`get_preset`. Parameter checks, the preset base, the record, JSON and the common
+CLI options are those of :mod:`twins.common`, shared with the other twins.
 """
 
 from __future__ import annotations
@@ -89,18 +89,18 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import sys
 import time
 import warnings
 from collections.abc import Mapping
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from demwarp.materials import (ContactLaw, Material, SizeDistribution,
-                               reference_medium_distribution, wall_law_from)
+from demwarp.materials import SizeDistribution, reference_medium_distribution
+from twins import common as C
 from twins import measure as M
+from twins.common import DEFAULT_PARAMETERS, to_jsonable  # noqa: F401  (public names)
 
 __all__ = [
     "DRUM_DIAMETER_M", "DRUM_DEPTH_M", "FILL_VOLUME_M3", "DEFAULT_RPM", "DEFAULT_PARAMETERS",
@@ -119,45 +119,12 @@ ROTATION = "clockwise"  # rpm > 0 about +y, seen with x right and z up
 DEFAULT_RPM = (10.0, 30.0, 50.0)
 POUR_PACKING = 0.64  # solid fraction above that of any poured bed: the pour holds > 50 mL
 
-PARAMETER_NAMES = ("restitution", "mu_s", "mu_r", "ced")
-DEFAULT_PARAMETERS = {"restitution": 0.5, "mu_s": 0.5, "mu_r": 0.1, "ced": 0.0}
-PARAMETER_UNITS = {"restitution": "1", "mu_s": "1", "mu_r": "1", "ced": "J m-3"}
-
 
 # ----------------------------------------------------------------------------------
 # Parameters and conditions (checked; bad values raise ValueError naming them)
 # ----------------------------------------------------------------------------------
-def _as_number(name: str, value) -> float:
-    if isinstance(value, bool):
-        raise ValueError(f"{name} must be a number, got {value!r}")
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a number, got {value!r}") from None
-    if not math.isfinite(v):
-        raise ValueError(f"{name} must be finite, got {value!r}")
-    return v
-
-
-def check_parameters(params=None, **overrides) -> dict:
-    """A complete, checked parameter dict (restitution, mu_s, mu_r, ced) from ``params``
-    (mapping or None) and keyword overrides (None ignored); missing names take
-    :data:`DEFAULT_PARAMETERS`. Unknown names, restitution outside (0, 1] and negative
-    mu_s, mu_r or ced raise ``ValueError`` naming the value."""
-    out = dict(DEFAULT_PARAMETERS)
-    given = {} if params is None else dict(params)
-    given.update({k: v for k, v in overrides.items() if v is not None})
-    for key, value in given.items():
-        if key not in PARAMETER_NAMES:
-            raise ValueError(f"unknown parameter {key!r}; the parameters are "
-                             f"{', '.join(PARAMETER_NAMES)}")
-        out[key] = _as_number(key, value)
-    if not 0.0 < out["restitution"] <= 1.0:
-        raise ValueError(f"restitution must be in (0, 1], got {out['restitution']!r}")
-    for key in ("mu_s", "mu_r", "ced"):
-        if out[key] < 0.0:
-            raise ValueError(f"{key} must be >= 0, got {out[key]!r}")
-    return out
+check_parameters = C.parse_parameters
+"""A complete, checked parameter dict (:func:`twins.common.parse_parameters`)."""
 
 
 def check_rpm(rpm) -> tuple:
@@ -167,32 +134,13 @@ def check_rpm(rpm) -> tuple:
         raise ValueError("rpm: need at least one drum speed")
     out = []
     for v in values:
-        x = _as_number("rpm", v)
+        x = C._number("rpm", v)
         if x <= 0:
             raise ValueError(f"rpm must be > 0 (the drum turns clockwise in the image), got {v!r}")
         out.append(x)
     if len(set(out)) != len(out):
         raise ValueError(f"rpm values must be distinct, got {out}")
     return tuple(out)
-
-
-def check_seeds(seeds, n: int) -> list:
-    """``seeds`` as n non-negative integers (one int for all sets, or one per set)."""
-    seeds = 0 if seeds is None else seeds
-    values = [seeds] * n if np.ndim(seeds) == 0 else list(seeds)
-    if len(values) != n:
-        raise ValueError(f"{len(values)} seeds for {n} parameter sets")
-    out = []
-    for s in values:
-        if isinstance(s, bool) or not isinstance(s, (int, np.integer)) or s < 0:
-            raise ValueError(f"seed must be a non-negative integer, got {s!r}")
-        out.append(int(s))
-    return out
-
-
-def contact_law(params: dict) -> ContactLaw:
-    p = check_parameters(params)
-    return ContactLaw(p["restitution"], p["mu_s"], p["mu_r"], p["ced"])
 
 
 # ----------------------------------------------------------------------------------
@@ -204,25 +152,17 @@ def scaled_distribution(sizes: SizeDistribution, factor: float) -> SizeDistribut
 
 
 @dataclass(frozen=True)
-class DrumPreset:
-    """Fidelity preset of the drum: particles, numerics and procedure timings.
+class DrumPreset(C.Preset):
+    """Fidelity preset of the drum: the particles and numerics of
+    :class:`twins.common.Preset` (``sizes``, ``density``, ``youngs``, ``poisson``, ``dt``,
+    ``rest_speed``, ``check_s``) plus the procedure timings.
 
-    ``sizes`` (number distribution of diameters), ``density`` [kg/m^3], ``youngs`` [Pa],
-    ``poisson``; ``dt`` [s]; fill: ``rest_speed`` [m/s] (at rest when the kinetic energy
-    per particle is below a mean particle's at this speed), ``fill_min_s``/``fill_max_s``;
-    spin-up: ``spinup_window_s``, ``spinup_block`` (windows per block),
-    ``spinup_angle_tol_deg``, ``spinup_energy_tol`` (relative), ``spinup_max_s``;
-    recording: ``n_images``, ``image_interval_s``, ``exposure_s``, ``exposure_frames``,
-    ``px`` (image size for the drum diameter)."""
+    Fill: ``fill_min_s``/``fill_max_s``; ``pretilt_deg``; spin-up: ``spinup_window_s``,
+    ``spinup_samples``, ``spinup_block`` (windows per block), ``spinup_angle_tol_deg``,
+    ``spinup_energy_tol`` (relative), ``spinup_max_s``; recording: ``n_images``,
+    ``image_interval_s``, ``exposure_s``, ``exposure_frames``, ``px`` (image size for the
+    drum diameter)."""
 
-    name: str
-    note: str
-    sizes: SizeDistribution
-    density: float = 1000.0
-    youngs: float = 5.0e6
-    poisson: float = 0.3
-    dt: float = 1.0e-5
-    rest_speed: float = 0.005
     fill_min_s: float = 0.15
     fill_max_s: float = 2.0
     pretilt_deg: float = 30.0
@@ -237,32 +177,6 @@ class DrumPreset:
     exposure_s: float = 0.004
     exposure_frames: int = 5
     px: int = IMAGE_PX
-
-    @property
-    def material(self) -> Material:
-        return Material(self.youngs, self.poisson, self.density)
-
-    def changes(self, base: "DrumPreset") -> dict:
-        """Fields that differ from ``base``: {field: [base value, this value]}."""
-        out = {}
-        for f in fields(self):
-            if f.name in ("name", "note"):
-                continue
-            a, b = getattr(base, f.name), getattr(self, f.name)
-            if a != b:
-                out[f.name] = [_describe(a), _describe(b)]
-        return out
-
-    def with_(self, **changes) -> "DrumPreset":
-        return replace(self, **changes)
-
-
-def _describe(value):
-    if isinstance(value, SizeDistribution):
-        d = np.asarray(value.diameters) * 1e3
-        return (f"{len(d)} classes {d.min():.3g}-{d.max():.3g} mm, "
-                f"D43 {value.volume_weighted_mean() * 1e3:.3g} mm")
-    return value
 
 
 def _make_presets() -> dict:
@@ -290,12 +204,7 @@ PRESETS = _make_presets()
 
 def get_preset(name) -> DrumPreset:
     """The preset called ``name`` (a :class:`DrumPreset` passes through)."""
-    if isinstance(name, DrumPreset):
-        return name
-    if name not in PRESETS:
-        raise ValueError(f"unknown preset {name!r} for the drum; choose from "
-                         f"{', '.join(PRESETS)}")
-    return PRESETS[name]
+    return C.get_preset(PRESETS, name, "drum")
 
 
 # ----------------------------------------------------------------------------------
@@ -415,28 +324,8 @@ def _sink_box(diameter: float = DRUM_DIAMETER_M, depth: float = DRUM_DEPTH_M):
 
 
 # ----------------------------------------------------------------------------------
-# Records and JSON
+# Record units
 # ----------------------------------------------------------------------------------
-def to_jsonable(obj):
-    """Plain JSON types: numpy scalars and arrays to Python, NaN and inf to None."""
-    if isinstance(obj, dict):
-        return {str(k): to_jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [to_jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return to_jsonable(obj.tolist())
-    if isinstance(obj, (bool, np.bool_)):
-        return bool(obj)
-    if isinstance(obj, (int, np.integer)):
-        return int(obj)
-    if isinstance(obj, (float, np.floating)):
-        v = float(obj)
-        return v if math.isfinite(v) else None
-    if obj is None or isinstance(obj, str):
-        return obj
-    return str(obj)
-
-
 RESULT_UNITS = {
     "rpm": "min-1", "spinup_s": "s", "dynamic_angle_deg": "deg", "dynamic_angle_fit_deg": "deg",
     "cohesive_index": "px (800 px drum diameter)", "cohesive_index_px800": "px (800 px drum)",
@@ -450,12 +339,10 @@ FILL_UNITS = {"level_m": "m", "volume_m3": "m3", "bulk_density_kg_m3": "kg m-3",
               "packing_fraction": "1", "settle_s": "s"}
 
 
-def _units() -> dict:
-    u = {f"parameters.{k}": v for k, v in PARAMETER_UNITS.items()}
-    u.update({"simulated_s": "s", "wall_s": "s"})
-    u.update({f"results.{k}": v for k, v in RESULT_UNITS.items()})
-    u.update({f"fill.{k}": v for k, v in FILL_UNITS.items()})
-    return u
+MEASURE_UNITS = {**{f"results.{k}": v for k, v in RESULT_UNITS.items()},
+                 **{f"fill.{k}": v for k, v in FILL_UNITS.items()}}
+"""Units of the drum's own record keys (the shared ones come from
+:func:`twins.common.make_record`)."""
 
 
 # ----------------------------------------------------------------------------------
@@ -519,10 +406,11 @@ def _energy_per_mass(sim) -> np.ndarray:
     return ke / np.maximum(mass, 1e-300)
 
 
-def _pour_and_cut(laws, seeds, preset: DrumPreset, device):
-    """Stage 1: pour an excess into the static drum (one world per law), settle, cut at the
-    50 mL level. Returns (list of (positions, radii) after the cut, fill info list,
-    simulated s, the fill Simulation)."""
+def _pour_and_cut(sets, seeds, preset: DrumPreset, device):
+    """Stage 1: pour an excess into the static drum (one world per parameter set), settle
+    until at rest (:func:`twins.common.settle_until_rest`), cut at the 50 mL level.
+    Returns (list of (positions, radii) after the cut, fill info list, simulated s, the
+    fill Simulation)."""
     from demwarp.model import ModelBuilder
     from demwarp.simulation import Simulation
 
@@ -530,29 +418,17 @@ def _pour_and_cut(laws, seeds, preset: DrumPreset, device):
     n_pour = pour_count(sizes)
     z50 = fill_level()
     b = ModelBuilder()
-    for law, seed in zip(laws, seeds):
+    for params, seed in zip(sets, seeds):
         rng = np.random.default_rng(seed)
         d = sizes.sample(n_pour, rng)
         x = loose_gas(d, rng)
-        b.add_world(x, 0.5 * d, material=preset.material, law=law,
-                    wall_law=wall_law_from(law, cohesion=False),
+        b.add_world(x, 0.5 * d, material=preset.material, law=C.contact_law(params),
+                    wall_law=C.wall_law(params),
                     walls=drum_walls(0.0, margin=sizes.d_max), box=_sink_box())
     sim = Simulation(b.finalize(), dt=preset.dt, device=device)
-    m_mean = preset.density * sizes.mean_volume()
-    threshold = 0.5 * m_mean * preset.rest_speed**2
-    nw = sim.model.n_worlds
-    at_rest = np.zeros(nw, bool)
-    rest_time = np.full(nw, np.nan)
-    chunk = max(1, int(round(0.01 / sim.dt)))
-    while True:
-        if sim.time >= preset.fill_min_s - 1e-12:
-            e = sim.kinetic_energy() / np.array([sim.active(w).sum() for w in range(nw)])
-            new = ~at_rest & (e < threshold)
-            at_rest |= new
-            rest_time[new] = sim.time
-            if at_rest.all() or sim.time >= preset.fill_max_s - 1e-12:
-                break
-        sim.step(chunk)
+    rest = C.settle_until_rest(sim, preset.rest_energy(), preset.fill_max_s,
+                               check_s=preset.check_s, min_time=preset.fill_min_s)
+    at_rest, rest_time = rest.at_rest, rest.time_s
     beds, info = [], []
     for w, (x, r) in enumerate(_world_arrays(sim)):
         keep = x[:, 2] < z50
@@ -726,25 +602,22 @@ def run_drum_batch(parameter_sets, rpm=DEFAULT_RPM, preset="tiny", seeds=0, *, d
     if isinstance(parameter_sets, Mapping):
         raise ValueError("parameter_sets must be a sequence of parameter mappings "
                          "(use run_drum for a single set)")
-    sets = [check_parameters(s) for s in list(parameter_sets)]
-    if not sets:
-        raise ValueError("need at least one parameter set")
+    sets = C.parameter_sets(parameter_sets)
     speeds = check_rpm(rpm)
-    seed_values = check_seeds(seeds, len(sets))
-    laws = [contact_law(s) for s in sets]
+    seed_values = C.seed_list(seeds, len(sets))
 
-    beds, fill_info, t_fill, fill_sim = _pour_and_cut(laws, seed_values, p, device)
+    beds, fill_info, t_fill, fill_sim = _pour_and_cut(sets, seed_values, p, device)
     if progress is not None:
         progress("fill", fill_sim)
     dev = str(fill_sim.device)
     del fill_sim
 
     b = ModelBuilder()
-    for law, (x, r) in zip(laws, beds):
+    for params, (x, r) in zip(sets, beds):
         x = tilt_bed(x, p.pretilt_deg)
         for v in speeds:
-            b.add_world(x, r, material=p.material, law=law,
-                        wall_law=wall_law_from(law, cohesion=False),
+            b.add_world(x, r, material=p.material, law=C.contact_law(params),
+                        wall_law=C.wall_law(params),
                         walls=drum_walls(v, margin=p.sizes.d_max), box=_sink_box())
     sim = Simulation(b.finalize(), dt=p.dt, device=device)
     cam = _Camera(sim, p)
@@ -772,19 +645,16 @@ def run_drum_batch(parameter_sets, rpm=DEFAULT_RPM, preset="tiny", seeds=0, *, d
             res["lost_particles"] = lost[w]
             results.append(res)
         status = "ok" if all(r["steady"] for r in results) else "unsteady"
-        records.append({
-            "twin": "drum", "status": status, "parameters": params, "preset": p.name,
-            "preset_changes": p.changes(base), "seed": seed_values[s_idx],
-            "simulated_s": float(t_fill + t_spin + t_rec), "wall_s": float(wall_s),
-            "device": dev, "n_particles": fill_info[s_idx]["n_particles"],
-            "rpm": list(speeds), "results": results, "fill": fill_info[s_idx],
-            "fill_s": float(t_fill), "spinup_run_s": float(t_spin), "recording_s": float(t_rec),
-            "dt_s": p.dt, "batch_worlds": int(sim.model.n_worlds),
-            "batch_particles": int(sim.model.n_particles),
-            "drum": {"diameter_m": DRUM_DIAMETER_M, "depth_m": DRUM_DEPTH_M,
-                     "rotation": ROTATION, "crop": CROP, "chord": CHORD},
-            "units": _units(),
-        })
+        records.append(C.make_record(
+            "drum", p, params, seed_values[s_idx], simulated_s=t_fill + t_spin + t_rec,
+            wall_s=wall_s, device=dev, n_particles=fill_info[s_idx]["n_particles"],
+            status=status, base=base, units=MEASURE_UNITS,
+            rpm=list(speeds), results=results, fill=fill_info[s_idx],
+            fill_s=float(t_fill), spinup_run_s=float(t_spin), recording_s=float(t_rec),
+            dt_s=p.dt, batch_worlds=int(sim.model.n_worlds),
+            batch_particles=int(sim.model.n_particles),
+            drum={"diameter_m": DRUM_DIAMETER_M, "depth_m": DRUM_DEPTH_M,
+                  "rotation": ROTATION, "crop": CROP, "chord": CHORD}))
     return records
 
 
@@ -793,18 +663,23 @@ def run_drum(parameters=None, rpm=DEFAULT_RPM, preset="tiny", seed=0, *, device=
     """GranuDrum record of one parameter set at every speed in ``rpm`` (one simulation,
     one world per rpm). ``parameters``: a mapping; keyword overrides (``restitution=``,
     ``mu_s=``, ``mu_r=``, ``ced=``) win. See :func:`run_drum_batch` for the record."""
-    params = check_parameters(parameters, **overrides)
+    params = C.parse_parameters(parameters, **overrides)
     return run_drum_batch([params], rpm, preset, seed, device=device, progress=progress)[0]
 
 
 # ----------------------------------------------------------------------------------
 # Outputs
 # ----------------------------------------------------------------------------------
-def json_record(record: dict) -> dict:
-    """The record without the bool images, as plain JSON types."""
+def _without_images(record: dict) -> dict:
+    """The record with its results' bool images left out (a shallow copy)."""
     rec = dict(record)
     rec["results"] = [{k: v for k, v in r.items() if k != "images"} for r in record["results"]]
-    return to_jsonable(rec)
+    return rec
+
+
+def json_record(record: dict) -> dict:
+    """The record without the bool images, as plain JSON types."""
+    return to_jsonable(_without_images(record))
 
 
 def plot_result(result: dict, path, title: str = "") -> Path:
@@ -886,27 +761,21 @@ def build_parser() -> argparse.ArgumentParser:
         prog="demwarp twin drum",
         description="GranuDrum digital twin: dynamic angle of repose, cohesive index and "
                     "cubic fit of the free surface at each drum speed")
-    ap.add_argument("--preset", default="paper", choices=list(PRESETS),
-                    help="fidelity preset (default %(default)s; tiny runs on a CPU)")
-    ap.add_argument("--cor", type=float, default=None, metavar="E",
-                    help=f"coefficient of restitution in (0, 1] "
-                         f"(default {DEFAULT_PARAMETERS['restitution']})")
-    ap.add_argument("--mu-s", type=float, default=None, metavar="X",
-                    help=f"sliding friction (default {DEFAULT_PARAMETERS['mu_s']})")
-    ap.add_argument("--mu-r", type=float, default=None, metavar="X",
-                    help=f"rolling friction (default {DEFAULT_PARAMETERS['mu_r']})")
-    ap.add_argument("--ced", type=float, default=None, metavar="X",
-                    help="cohesive energy density [J/m^3] (default 0)")
+    C.add_common_arguments(
+        ap, PRESETS, default="paper",
+        preset_help="fidelity preset (default %(default)s; tiny runs on a CPU)",
+        out_help="write the images with the interface, chord and cubic (PNG) to DIR")
     ap.add_argument("--rpm", type=float, nargs="+", default=list(DEFAULT_RPM), metavar="R",
                     help="drum speeds (default 10 30 50)")
-    ap.add_argument("--seed", type=int, default=0, help="fill seed (default 0)")
-    ap.add_argument("--device", default=None,
-                    help="Warp device, e.g. cpu or cuda:0 (default: Warp's default)")
-    ap.add_argument("--json", action="store_true",
-                    help="print one JSON object (and nothing else) on stdout")
-    ap.add_argument("--out", default=None, metavar="DIR",
-                    help="write the images with the interface, chord and cubic (PNG) to DIR")
     return ap
+
+
+def _from_args(args) -> dict:
+    params = C.parameters_from_args(args)
+    record = run_drum(params, args.rpm, args.preset, args.seed, device=args.device)
+    if args.out:
+        write_outputs(record, args.out)
+    return _without_images(record)
 
 
 def summary(record: dict) -> str:
@@ -930,19 +799,4 @@ def summary(record: dict) -> str:
 def cli(argv) -> int:
     """``demwarp twin drum [options]``: run the twin, print a summary or one JSON object,
     optionally write figures. Bad input: a message on stderr and exit code 2."""
-    parser = build_parser()
-    args = parser.parse_args(list(argv))
-    try:
-        params = check_parameters(restitution=args.cor, mu_s=args.mu_s, mu_r=args.mu_r,
-                                  ced=args.ced)
-        record = run_drum(params, args.rpm, args.preset, args.seed, device=args.device)
-    except ValueError as exc:
-        print(f"{parser.prog}: error: {exc}", file=sys.stderr)
-        return 2
-    if args.out:
-        write_outputs(record, args.out)
-    if args.json:
-        sys.stdout.write(json.dumps(json_record(record)) + "\n")
-    else:
-        print(summary(record))
-    return 0 if record["status"] == "ok" else 1
+    return C.run_cli(argv, build_parser, _from_args, summary)

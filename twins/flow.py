@@ -451,15 +451,9 @@ def write_outputs(record: dict, directory) -> list:
         if fl:
             sel = (t >= win[0]) & (t <= win[1])
             ax.plot(t[sel], np.array(m)[sel], lw=7.0, alpha=0.3, color=line.get_color())
-    ax.set_xlabel("time from opening [s]")
-    ax.set_ylabel("discharged mass [g]")
-    ax.set_title(f"GranuFlow ({record['preset']}): thick = steadiest window")
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    p = d / "flow_mass_time.png"
-    fig.savefig(p)
-    plt.close(fig)
-    paths.append(p)
+    paths.append(_finish_figure(fig, ax, d / "flow_mass_time.png", "time from opening [s]",
+                                "discharged mass [g]",
+                                f"GranuFlow ({record['preset']}): thick = steadiest window"))
 
     fig, ax = plt.subplots(figsize=(6.5, 4.2), dpi=100)
     D = np.array(record["orifice_mm"])
@@ -474,16 +468,24 @@ def write_outputs(record: dict, directory) -> list:
                 label=f"Beverloo C {Cb:.0f} kg/m3, Dmin {Dmin:.2f} mm")
     else:
         ax.text(0.05, 0.9, f"no fit: {record['beverloo_reason']}", transform=ax.transAxes)
-    ax.set_xlabel("orifice diameter D [mm]")
-    ax.set_ylabel("mass flow rate [g/s]")
-    ax.set_title(f"GranuFlow ({record['preset']}): W = C sqrt(g) (D - Dmin)^2.5")
+    paths.append(_finish_figure(fig, ax, d / "flow_beverloo.png", "orifice diameter D [mm]",
+                                "mass flow rate [g/s]",
+                                f"GranuFlow ({record['preset']}): W = C sqrt(g) (D - Dmin)^2.5"))
+    return paths
+
+
+def _finish_figure(fig, ax, path, xlabel: str, ylabel: str, title: str):
+    """Label ``ax``, add its legend, save ``fig`` to ``path``, close it; returns ``path``."""
+    import matplotlib.pyplot as plt
+
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    p = d / "flow_beverloo.png"
-    fig.savefig(p)
+    fig.savefig(path)
     plt.close(fig)
-    paths.append(p)
-    return paths
+    return path
 
 
 # ----------------------------------------------------------------------------------
