@@ -142,10 +142,9 @@ def write_report(run_dir) -> Path:
     fig_dir.mkdir(exist_ok=True)
     a = ds.attrs
     status = ds["status"].values.astype(str)
+    counts = [f"{int((status == k).sum())} {k}" for k in ["ok"] + sorted(set(status) - {"ok"})]
     lines = [f"# Study {a.get('study')}: {a.get('twin')} twin, preset {a.get('preset')}", "",
-             f"- samples: {ds.sizes['sample']} ({int((status == 'ok').sum())} ok; "
-             + ", ".join(f"{k}: {int((status == k).sum())}" for k in sorted(set(status)) if k != "ok")
-             + ")",
+             f"- samples: {ds.sizes['sample']} ({', '.join(counts)})",
              f"- design: {a.get('design')}, inputs: {', '.join(_inputs(ds))}",
              f"- device: {a.get('device')}, Warp {a.get('warp_version')}, demwarp "
              f"{a.get('demwarp_version')} ({a.get('git_commit', '')[:10]}), {a.get('date')}",
