@@ -275,9 +275,8 @@ class Simulation:
                     self.model.n_walls, kern.vec(*self.model.gravity), dt,
                     wp.float64(self.dt), st.step, st.f, st.t])
 
-    def _rebuild(self):
-        """Build the neighbour list into the scratch buffers, then copy it in place (one
-        code path, so that it can also run as a conditional node of a CUDA graph)."""
+    def _build_neighbors(self):
+        """Bin the particles and build the neighbour list into the scratch buffers."""
         st, kern, dev = self.state, self.kern, self.device
         wp.launch(kern.pack_positions, st.n, inputs=[st.x, st.world, self.world_offset,
                                                      st.packed], device=dev)
@@ -290,27 +289,33 @@ class Simulation:
                   inputs=[st.packed, *grid, st.x, st.radius, st.world, st.active,
                           kern.scalar(self.skin), st.capacity, *st.strides, *st.nbr,
                           *st.scratch, st.x_ref, st.flags, st.rebuild])
-        for dst, src in zip(st.nbr, st.scratch):
+
+    def _rebuild(self):
+        """Build the neighbour list, then copy it in place: kernels and copies only, so
+        that it also runs as a conditional node of a CUDA graph."""
+        self._build_neighbors()
+        for dst, src in zip(self.state.nbr, self.state.scratch):
             wp.copy(dst, src)
 
     def _rebuild_eager(self):
-        """Rebuild outside a graph, growing the list if it overflowed."""
+        """Rebuild outside a graph; if the list or a grid bucket overflowed, grow it and
+        build again from the untouched previous list (and its histories)."""
         st = self.state
         while True:
-            keep = [a.numpy().copy() for a in st.nbr]
-            self._rebuild()
-            self.rebuilds += 1
+            self._build_neighbors()
             flags = st.flags.numpy()
             if not (flags[K.FLAG_OVERFLOW] or flags[K.FLAG_CELL_OVERFLOW]):
+                for dst, src in zip(st.nbr, st.scratch):
+                    wp.copy(dst, src)
+                self.rebuilds += 1
                 return
             if max(st.capacity, self.bucket_size) >= 512:
                 raise SimulationError("neighbour list or grid cell overflow at 512 particles")
             if flags[K.FLAG_CELL_OVERFLOW]:
                 self._setup_grid(float(self.model.radius.min()), self.r_max,
                                  2 * self.bucket_size)
-            for dst, src in zip(st.nbr, keep):
-                dst.assign(src)
             if flags[K.FLAG_OVERFLOW]:
+                keep = [a.numpy().copy() for a in st.nbr]
                 st.allocate_neighbors(2 * st.capacity, self.device, self.kern.vec, keep)
             flags[K.FLAG_OVERFLOW] = flags[K.FLAG_CELL_OVERFLOW] = 0
             st.flags.assign(flags)
