@@ -26,7 +26,11 @@ def _check(cond: bool, msg: str) -> None:
         raise ValueError(msg)
 
 
-def _finite(name: str, value: float) -> float:
+def finite_number(name: str, value) -> float:
+    """``value`` as a finite float, or a ValueError naming ``name`` and the value
+    (booleans are refused: ``True`` is not a friction coefficient)."""
+    if isinstance(value, bool):
+        raise ValueError(f"{name} must be a number, got {value!r}")
     try:
         v = float(value)
     except (TypeError, ValueError):
@@ -44,9 +48,9 @@ class Material:
     density: float = 1000.0
 
     def __post_init__(self):
-        y = _finite("youngs", self.youngs)
-        nu = _finite("poisson", self.poisson)
-        rho = _finite("density", self.density)
+        y = finite_number("youngs", self.youngs)
+        nu = finite_number("poisson", self.poisson)
+        rho = finite_number("density", self.density)
         _check(y > 0, f"youngs must be > 0 Pa, got {self.youngs!r}")
         _check(-1.0 < nu < 0.5, f"poisson must be in (-1, 0.5), got {self.poisson!r}")
         _check(rho > 0, f"density must be > 0 kg/m^3, got {self.density!r}")
@@ -94,10 +98,10 @@ class ContactLaw:
     cohesion: bool = True
 
     def __post_init__(self):
-        e = _finite("restitution", self.restitution)
+        e = finite_number("restitution", self.restitution)
         _check(0.0 < e <= 1.0, f"restitution must be in (0, 1], got {self.restitution!r}")
         for name in ("mu_s", "mu_r", "ced"):
-            v = _finite(name, getattr(self, name))
+            v = finite_number(name, getattr(self, name))
             _check(v >= 0.0, f"{name} must be >= 0, got {getattr(self, name)!r}")
 
     @property
@@ -258,7 +262,7 @@ def time_step_limits(radius_min: float, material: Material,
 
 
 def check_time_step(dt: float, limits: TimeStepLimits) -> float:
-    dt = _finite("dt", dt)
+    dt = finite_number("dt", dt)
     _check(dt > 0, f"time step dt must be > 0 s, got {dt!r}")
     if dt > limits.limit:
         raise ValueError(

@@ -8,14 +8,12 @@ rates, fits and wall times.
 
 from __future__ import annotations
 
-import json
 import math
 import time
 
 import numpy as np
 import pytest
 
-from studies.cli import main as demwarp_main
 from twins import common as C
 from twins import flow
 
@@ -114,17 +112,9 @@ def test_densities(batch):
     assert batch[1]["bulk_density_kg_m3"] < base["bulk_density_kg_m3"]  # cohesion packs looser
 
 
-def test_cli_json_one_orifice_no_fit(tmp_path, capsys, batch):
-    t0 = time.perf_counter()
-    rc = demwarp_main(["twin", "flow", "--preset", "tiny", "--device", "cpu", "--orifice", "24",
-                       "--json", "--out", str(tmp_path)])
-    wall = time.perf_counter() - t0
-    out = capsys.readouterr().out
-    assert rc == 0
-    assert out.count("\n") == 1  # stdout is only the JSON object
-    rec = json.loads(out)
-    for key in REQUIRED:
-        assert key in rec
+def test_cli_json_one_orifice_no_fit(tmp_path, capsys, cli_json, batch):
+    rec, wall = cli_json(["twin", "flow", "--preset", "tiny", "--device", "cpu", "--orifice", "24",
+                          "--json", "--out", str(tmp_path)], REQUIRED)
     assert rec["orifice_mm"] == [24.0] and rec["flowing"] == [True]
     # fewer than three flowing orifices: no fit, and the record says why
     assert rec["beverloo_ok"] is False and rec["beverloo_C"] is None

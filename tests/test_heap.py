@@ -17,7 +17,6 @@ import numpy as np
 import pytest
 
 from demwarp import io
-from studies.cli import main as demwarp_main
 from twins import common as C
 from twins import heap
 
@@ -107,17 +106,9 @@ def test_restitution_has_little_effect(batch):
         assert abs(a - mean) < 4.0
 
 
-def test_cli_json_and_out(tmp_path, capsys, batch):
-    t0 = time.perf_counter()
-    rc = demwarp_main(["twin", "heap", "--preset", "tiny", "--device", "cpu", "--seed", "0",
-                       "--json", "--out", str(tmp_path)])
-    wall = time.perf_counter() - t0
-    out = capsys.readouterr().out
-    assert rc == 0
-    assert out.count("\n") == 1  # stdout is only the JSON object
-    rec = json.loads(out)
-    for key in REQUIRED:
-        assert key in rec
+def test_cli_json_and_out(tmp_path, capsys, cli_json, batch):
+    rec, wall = cli_json(["twin", "heap", "--preset", "tiny", "--device", "cpu", "--seed", "0",
+                          "--json", "--out", str(tmp_path)], REQUIRED)
     assert rec["parameters"] == BASE and rec["seed"] == 0
     # a world gives the same result alone as in a batch
     assert rec["angle_of_repose_deg"] == pytest.approx(batch[0]["angle_of_repose_deg"], abs=1e-9)

@@ -33,7 +33,8 @@ from pathlib import Path
 
 import numpy as np
 
-from demwarp.materials import ContactLaw, Material, SizeDistribution, wall_law_from
+from demwarp.materials import (ContactLaw, Material, SizeDistribution, finite_number,
+                               wall_law_from)
 
 PARAMETER_NAMES = ("restitution", "mu_s", "mu_r", "ced")
 DEFAULT_PARAMETERS = {"restitution": 0.5, "mu_s": 0.5, "mu_r": 0.1, "ced": 0.0}
@@ -45,16 +46,7 @@ NOMINAL_PACKING = 0.60
 # ----------------------------------------------------------------------------------
 # Parameters
 # ----------------------------------------------------------------------------------
-def _number(name: str, value) -> float:
-    if isinstance(value, bool):
-        raise ValueError(f"{name} must be a number, got {value!r}")
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a number, got {value!r}") from None
-    if not math.isfinite(v):
-        raise ValueError(f"{name} must be finite, got {value!r}")
-    return v
+_number = finite_number  # the engine's check: a finite float or a ValueError naming it
 
 
 def parse_parameters(params=None, **overrides) -> dict:
