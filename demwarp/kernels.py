@@ -25,6 +25,15 @@ wall), overlap dn = Ri + Rj - r > 0, unit normal n from j to i, v = vi - vj:
   circle (pair) or pi (Ri^2 - h^2) (wall, only if the wall law enables cohesion); not part
   of the Coulomb cap.
 
+Model extensions (:data:`demwarp.materials.EXTENSIONS`, each off at its null value, so
+the base model runs the code above unchanged): velocity-dependent restitution
+(``contact_beta``: beta of e0 / (1 + s |vn|), for normal and tangential damping), the EPSD
+viscous rolling dashpot (``epsd_rolling_dashpot``, added to the CDT torque), cohesion
+across a gap (``bridge_force``, particle pairs; the neighbour cutoff grows by the range),
+interstitial air drag on each particle (``air_drag_force``), and at walls a friction
+multiple and SJKR cohesion of their own (set on the wall law by
+:func:`demwarp.materials.wall_law_from`).
+
 Walls are analytic: kind 1 is a flat annulus (a plane of outer radius ``radius``, which
 may be huge, with a hole of radius ``inner``), kind 2 a finite cylinder shell (radius,
 length along the axis from the origin).  Both are two-sided and contact at the closest
@@ -53,6 +62,8 @@ N_FLAGS = 4
 
 _CACHE: dict = {}
 _DAMP = 2.0 * math.sqrt(5.0 / 6.0)
+_AIR_VISCOSITY = 1.81e-5  # Pa s, still air at 20 C
+_AIR_DENSITY = 1.204      # kg/m^3
 
 
 def kernels_for(precision: str) -> SimpleNamespace:
@@ -77,6 +88,12 @@ def _build(S):  # noqa: C901 - one closure per precision holds every kernel
         mu_s: S
         mu_r: S
         ced: S     # 0 disables cohesion
+        # extensions (ContactLaw's; 0 is the base model)
+        e0: S        # restitution, for the velocity-dependent form
+        e_slope: S   # e(v) = e0 / (1 + e_slope |vn|)
+        eta_r: S     # EPSD viscous rolling damping ratio
+        bridge: S    # cohesion range beyond contact, fraction of R*
+        drag: S      # air drag, multiple of still air's
 
     @wp.struct
     class Wall:
@@ -92,19 +109,30 @@ def _build(S):  # noqa: C901 - one closure per precision holds every kernel
 
     # ------------------------------------------------------------------ contact law
     @wp.func
-    def hertz_normal(law: Law, dn: S, vn: S, root: S, mstar: S):
+    def contact_beta(law: Law, vn: S):
+        """Damping exponent beta of the contact: the law's, or that of the
+        velocity-dependent restitution e0 / (1 + e_slope |vn|)."""
+        if law.e_slope > S(0.0):
+            e = law.e0 / (S(1.0) + law.e_slope * wp.abs(vn))
+            le = wp.log(e)
+            return le / wp.sqrt(le * le + S(math.pi * math.pi))
+        return law.beta
+
+    @wp.func
+    def hertz_normal(law: Law, beta: S, dn: S, vn: S, root: S, mstar: S):
         """Total normal force (elastic + damping, positive repulsive) and the elastic
         part; ``root`` = sqrt(R* dn)."""
         kn = S(4.0 / 3.0) * law.ystar * root
-        gamma_n = -S(_DAMP) * law.beta * wp.sqrt(S(2.0) * law.ystar * root * mstar)
+        gamma_n = -S(_DAMP) * beta * wp.sqrt(S(2.0) * law.ystar * root * mstar)
         return kn * dn - gamma_n * vn, kn * dn
 
     @wp.func
-    def mindlin_tangential(law: Law, root: S, mstar: S, vt: V, n: V, xi: V, fn: S, dt: S):
+    def mindlin_tangential(law: Law, beta: S, root: S, mstar: S, vt: V, n: V, xi: V, fn: S,
+                           dt: S):
         """Tangential force and updated history (Mindlin spring, damping, Coulomb cap);
         ``root`` = sqrt(R* dn)."""
         kt = S(8.0) * law.gstar * root
-        gamma_t = -S(_DAMP) * law.beta * wp.sqrt(kt * mstar)
+        gamma_t = -S(_DAMP) * beta * wp.sqrt(kt * mstar)
         h = xi + vt * dt
         h = h - wp.dot(h, n) * n
         h_len = wp.length(h)
@@ -130,22 +158,61 @@ def _build(S):  # noqa: C901 - one closure per precision holds every kernel
         return m
 
     @wp.func
+    def epsd_rolling_dashpot(law: Law, kn: S, rstar: S, inertia_r: S, w_rel: V, n: V):
+        """Viscous part of the EPSD rolling model (extension ``rolling_damping``):
+        C_r w_rel, C_r = 2 eta_r sqrt(I_r k_r), k_r = 2.25 kn mu_r^2 R*^2, with its
+        component along n removed; i receives -M, as the CDT torque."""
+        m = V()
+        if law.eta_r > S(0.0):
+            kr = S(2.25) * kn * law.mu_r * law.mu_r * rstar * rstar
+            m = w_rel * (S(2.0) * law.eta_r * wp.sqrt(inertia_r * kr))
+            m = m - wp.dot(m, n) * n
+        return m
+
+    @wp.func
+    def bridge_force(law: Law, gap: S, rstar: S):
+        """Magnitude of the attraction of the cohesion-range extension across ``gap``
+        (negative: overlapping): ced pi R* dc (1 - max(gap, 0) / dc), dc = bridge R*,
+        zero from dc on."""
+        dc = law.bridge * rstar
+        f = S(0.0)
+        if dc > S(0.0) and gap < dc:
+            f = law.ced * S(math.pi) * rstar * dc * (S(1.0) - wp.max(gap, S(0.0)) / dc)
+        return f
+
+    @wp.func
+    def air_drag_force(law: Law, v: V, r: S):
+        """Drag of still air (Schiller-Naumann) on a sphere of radius r, times the
+        extension ``air_drag``."""
+        f = V()
+        if law.drag > S(0.0):
+            d = S(2.0) * r
+            re = S(_AIR_DENSITY / _AIR_VISCOSITY) * wp.length(v) * d
+            cd = S(1.0) + S(0.15) * wp.pow(re, S(0.687))
+            f = v * (-law.drag * S(3.0 * math.pi * _AIR_VISCOSITY) * d * cd)
+        return f
+
+    @wp.func
     def sjkr_pair_area(r: S, ri: S, rj: S):
         a2 = (-r + ri + rj) * (r + ri - rj) * (r - ri + rj) * (r + ri + rj) / (S(4.0) * r * r)
         return S(math.pi) * a2
 
     @wp.func
-    def contact_force(law: Law, n: V, dn: S, rstar: S, roll_arm: S, mstar: S, v: V,
-                      w_roll: V, wr: V, xi: V, area: S, dt: S):
+    def contact_force(law: Law, n: V, dn: S, rstar: S, roll_arm: S, mstar: S,
+                      inertia_r: S, v: V, w_roll: V, wr: V, xi: V, area: S, dt: S):
         """Force on i, the tangential force (for the torque arm), the rolling torque on i
         and the new history of one contact. ``wr`` = cr_i wi + cr_j wj; ``roll_arm`` is
-        the CDT lever: R* between particles, R - dn/2 against a wall (as LIGGGHTS)."""
+        the CDT lever: R* between particles, R - dn/2 against a wall (as LIGGGHTS);
+        ``inertia_r`` the rolling inertia of the EPSD dashpot."""
         vn = wp.dot(v, n)
         vt = v - vn * n - wp.cross(wr, n)
         root = wp.sqrt(rstar * dn)
-        fn, fn_el = hertz_normal(law, dn, vn, root, mstar)
-        ft, h = mindlin_tangential(law, root, mstar, vt, n, xi, fn, dt)
+        beta = contact_beta(law, vn)
+        fn, fn_el = hertz_normal(law, beta, dn, vn, root, mstar)
+        ft, h = mindlin_tangential(law, beta, root, mstar, vt, n, xi, fn, dt)
         m_roll = cdt_rolling(law, fn_el, roll_arm, w_roll, n)
+        m_roll = m_roll + epsd_rolling_dashpot(law, S(4.0 / 3.0) * law.ystar * root, rstar,
+                                               inertia_r, w_roll, n)
         f = (fn - law.ced * area) * n + ft
         return f, ft, -m_roll, h
 
@@ -206,8 +273,9 @@ def _build(S):  # noqa: C901 - one closure per precision holds every kernel
         mi = mass[i]
         wid = world[i]
         law = pp_law[wid]
-        fi = gravity * mi
+        fi = gravity * mi + air_drag_force(law, vi, ri)
         ti = V()
+        ir_i = S(1.4) * mi * ri * ri  # inertia about the contact point, 7/5 m R^2
         # particle-particle contacts, in the sorted order of the neighbour list
         for k in range(nbr_count[i]):
             slot = k * slot_stride + i * particle_stride
@@ -216,12 +284,14 @@ def _build(S):  # noqa: C901 - one closure per precision holds every kernel
             r = wp.length(d)
             rj = radius[j]
             dn = ri + rj - r
+            rstar = ri * rj / (ri + rj)
             if active[j] == 0 or dn <= S(0.0):
                 nbr_hist[slot] = V()
+                if law.bridge > S(0.0) and active[j] != 0:
+                    fi = fi - bridge_force(law, -dn, rstar) * (d / r)
                 continue
             n = d / r
             mj = mass[j]
-            rstar = ri * rj / (ri + rj)
             mstar = mi * mj / (mi + mj)
             cri = ri - S(0.5) * dn
             crj = rj - S(0.5) * dn
@@ -229,10 +299,14 @@ def _build(S):  # noqa: C901 - one closure per precision holds every kernel
             area = S(0.0)
             if law.ced > S(0.0):
                 area = sjkr_pair_area(r, ri, rj)
-            fc, ft, mr, h = contact_force(law, n, dn, rstar, rstar, mstar, vi - v[j], wi - wj,
+            ir_j = S(1.4) * mj * rj * rj
+            fc, ft, mr, h = contact_force(law, n, dn, rstar, rstar, mstar,
+                                          ir_i * ir_j / (ir_i + ir_j), vi - v[j], wi - wj,
                                           cri * wi + crj * wj, nbr_hist[slot], area, dt)
             nbr_hist[slot] = h
             fi = fi + fc
+            if law.bridge > S(0.0):
+                fi = fi - bridge_force(law, -dn, rstar) * n
             ti = ti - cri * wp.cross(n, ft) + mr
         # particle-wall contacts, in wall order
         s = step[0]
@@ -256,8 +330,8 @@ def _build(S):  # noqa: C901 - one closure per precision holds every kernel
             area = S(0.0)
             if wlaw.ced > S(0.0):
                 area = S(math.pi) * (ri * ri - dist * dist)
-            fc, ft, mr, h = contact_force(wlaw, n, dn, ri, cri, mi, vi - vw, wi, cri * wi,
-                                          wall_hist[slot], area, dt)
+            fc, ft, mr, h = contact_force(wlaw, n, dn, ri, cri, mi, ir_i, vi - vw, wi,
+                                          cri * wi, wall_hist[slot], area, dt)
             wall_hist[slot] = h
             fi = fi + fc
             ti = ti - cri * wp.cross(n, ft) + mr

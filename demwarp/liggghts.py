@@ -27,6 +27,10 @@ run_pair_impact(...)              -- two-sphere head-on impact, per-step history
 run_from_state(...)               -- run from an exact given particle state
 loose_packing_in_cylinder(...)    -- jittered loose lattice inside a z-cylinder
 hertz_pair_theory(...)            -- elastic Hertz t_c and max overlap (check)
+cylinder_mesh / disc_mesh / write_stl -- faceted walls as ASCII STL meshes
+run_mesh_from_state(...)          -- run a custom deck with STL mesh walls from a state
+heap_lift_from_state(...)         -- GranuHeap lift + settle with a moving mesh tube
+orifice_discharge_from_state(...) -- GranuFlow discharge through a mesh orifice plate
 bed_height(positions, radii)      -- surface height of a bed (code independent)
 area_profile(positions, radii)    -- smoothed solid-area profile A(z)
 coordination_number(positions, radii) -- mean particle-particle contacts
@@ -124,6 +128,12 @@ __all__ = [
     "area_profile",
     "coordination_number",
     "MEASURED_BED_3000",
+    "cylinder_mesh",
+    "disc_mesh",
+    "write_stl",
+    "run_mesh_from_state",
+    "heap_lift_from_state",
+    "orifice_discharge_from_state",
 ]
 
 # Settled-bed reference numbers measured with this module (see the docstring).
@@ -177,6 +187,15 @@ def _check_material(youngs, poisson, restitution, mu_s, mu_r, ced, what="particl
             f"LIGGGHTS needs 0.05 < coefficient of restitution <= 1; {what} e = {restitution}")
     if mu_s < 0 or mu_r < 0 or ced < 0:
         raise ValueError(f"{what} mu_s, mu_r, ced must be >= 0 (got {mu_s}, {mu_r}, {ced})")
+
+
+def _deck_head(skin, dt, youngs, poisson, restitution, mu_s, mu_r, ced,
+               wall_material=None) -> list[str]:
+    """The first lines of every deck: units and atoms, the data file, the neighbour
+    list, the materials, the pair style and the time step."""
+    return [_HEADER, "read_data data.txt", f"neighbor {_f(skin)} bin", "neigh_modify delay 0",
+            _material_block(youngs, poisson, restitution, mu_s, mu_r, ced, wall_material),
+            _PAIR, f"timestep {_f(dt)}"]
 
 
 def _material_block(youngs, poisson, restitution, mu_s, mu_r, ced, wall_material=None) -> str:
@@ -499,13 +518,7 @@ def run_pair_impact(diameter, density, youngs, poisson, restitution, velocity, d
     vel = np.array([[0.5 * velocity, 0.0, 0.0], [-0.5 * velocity, 0.0, 0.0]])
     skin = max(0.1 * d, 2.0 * gap)
     deck = "\n".join([
-        _HEADER,
-        "read_data data.txt",
-        f"neighbor {_f(skin)} bin",
-        "neigh_modify delay 0",
-        _material_block(youngs, poisson, restitution, mu_s, mu_r, ced),
-        _PAIR,
-        f"timestep {_f(dt)}",
+        *_deck_head(skin, dt, youngs, poisson, restitution, mu_s, mu_r, ced),
         "fix integr all nve/sphere",
         f"dump hist all custom {n_out} history.dump id x y z vx vy vz fx fy fz omegax omegay omegaz",
         'dump_modify hist sort id format "%d' + ' %.17g' * 12 + '"',
@@ -613,13 +626,7 @@ def run_from_state(positions, radii, density, velocities=None, *, youngs, poisso
     ntypes = 1 if wall_material is None else 2
     wall_type = 1 if wall_material is None else 2
     lines = [
-        _HEADER,
-        "read_data data.txt",
-        f"neighbor {_f(skin)} bin",
-        "neigh_modify delay 0",
-        _material_block(youngs, poisson, restitution, mu_s, mu_r, ced, wall_material),
-        _PAIR,
-        f"timestep {_f(dt)}",
+        *_deck_head(skin, dt, youngs, poisson, restitution, mu_s, mu_r, ced, wall_material),
         *_wall_lines(walls, wall_type),
         "fix integr all nve/sphere",
     ]
@@ -856,3 +863,327 @@ def coordination_number(positions, radii, *, per_particle=False, tol=0.0):
     if per_particle:
         return np.bincount(i, minlength=n) + np.bincount(j, minlength=n)
     return 2.0 * len(i) / n
+
+
+# --------------------------------------------------------------------------
+# mesh walls (STL) and twin procedures
+# --------------------------------------------------------------------------
+#
+# LIGGGHTS has no finite primitive cylinder or disc with a hole, so the twins'
+# finite walls are written as triangle meshes.  Curved surfaces are polygons
+# whose *facet planes* are tangent to the analytic surface (apothem = radius):
+# a sphere touching the analytic surface never overlaps a facet more than it
+# overlaps the surface; at the vertices the polygon lies outside the circle by
+# radius (1/cos(pi/n) - 1) (3 um for r = 20 mm, n = 180).
+
+def cylinder_mesh(radius, z0, z1, *, n_facets=180, max_dz=None, center=(0.0, 0.0)):
+    """Triangles (M, 3, 3) of the lateral surface of a z-cylinder from z0 to z1.
+
+    ``n_facets`` planar facets around (apothem ``radius``), cut into rows no
+    taller than ``max_dz`` (default 2 facet widths) to keep triangles compact.
+    """
+    radius, z0, z1 = float(radius), float(z0), float(z1)
+    if not (radius > 0 and z1 > z0 and n_facets >= 3):
+        raise ValueError("need radius > 0, z1 > z0, n_facets >= 3")
+    n = int(n_facets)
+    rv = radius / math.cos(math.pi / n)
+    width = 2.0 * rv * math.sin(math.pi / n)
+    dz = 2.0 * width if max_dz is None else float(max_dz)
+    nz = max(1, int(math.ceil((z1 - z0) / dz - 1e-9)))
+    th = 2.0 * math.pi * np.arange(n + 1) / n
+    px = center[0] + rv * np.cos(th)
+    py = center[1] + rv * np.sin(th)
+    zs = np.linspace(z0, z1, nz + 1)
+    tris = []
+    for k in range(nz):
+        for i in range(n):
+            a = (px[i], py[i], zs[k])
+            b = (px[i + 1], py[i + 1], zs[k])
+            c = (px[i + 1], py[i + 1], zs[k + 1])
+            d = (px[i], py[i], zs[k + 1])
+            tris.append((a, b, c))
+            tris.append((a, c, d))
+    return np.array(tris, dtype=np.float64)
+
+
+def disc_mesh(radius, hole=0.0, *, z=0.0, n_facets=180, center=(0.0, 0.0), ratio=4.0):
+    """Triangles (M, 3, 3) of a flat horizontal disc (annulus if ``hole`` > 0) at ``z``.
+
+    The outer rim and the hole rim are ``n_facets``-gons with apothem ``radius``
+    and ``hole`` respectively.  Without a hole the centre is a fan; the area
+    between the rims is cut into rings whose radii grow by at most ``ratio``
+    (4: no triangle angle below about 2 degrees for n_facets = 180).
+    """
+    radius, hole = float(radius), float(hole)
+    if not (radius > 0 and 0 <= hole < radius and n_facets >= 3):
+        raise ValueError("need radius > 0, 0 <= hole < radius, n_facets >= 3")
+    n = int(n_facets)
+    sec = 1.0 / math.cos(math.pi / n)
+    th = 2.0 * math.pi * np.arange(n + 1) / n
+    ring = lambda r: np.column_stack([center[0] + r * sec * np.cos(th),
+                                      center[1] + r * sec * np.sin(th),
+                                      np.full(n + 1, float(z))])
+    # ring radii: from the hole (or a small inner fan) to the rim
+    r_in = hole if hole > 0 else radius / 64.0
+    k = max(1, int(math.ceil(math.log(radius / r_in, float(ratio)) - 1e-9)))
+    radii = r_in * (radius / r_in) ** (np.arange(k + 1) / k)
+    tris = []
+    if hole == 0.0:
+        c = (center[0], center[1], float(z))
+        p = ring(radii[0])
+        for i in range(n):
+            tris.append((c, tuple(p[i]), tuple(p[i + 1])))
+    for j in range(k):
+        p, q = ring(radii[j]), ring(radii[j + 1])
+        for i in range(n):
+            tris.append((tuple(p[i]), tuple(q[i]), tuple(q[i + 1])))
+            tris.append((tuple(p[i]), tuple(q[i + 1]), tuple(p[i + 1])))
+    return np.array(tris, dtype=np.float64)
+
+
+def write_stl(path, triangles, name="mesh"):
+    """Write triangles (M, 3, 3) as an ASCII STL file (17 significant digits)."""
+    t = np.asarray(triangles, dtype=np.float64).reshape(-1, 3, 3)
+    nrm = np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])
+    ln = np.linalg.norm(nrm, axis=1)
+    if np.any(ln <= 0):
+        raise ValueError("degenerate triangle in mesh")
+    nrm /= ln[:, None]
+    with open(path, "w") as fh:
+        fh.write(f"solid {name}\n")
+        for tri, nv in zip(t, nrm):
+            fh.write(f" facet normal {nv[0]:.17g} {nv[1]:.17g} {nv[2]:.17g}\n  outer loop\n")
+            for v in tri:
+                fh.write(f"   vertex {v[0]:.17g} {v[1]:.17g} {v[2]:.17g}\n")
+            fh.write("  endloop\n endfacet\n")
+        fh.write(f"endsolid {name}\n")
+
+
+_MESH_WALL = "fix meshwalls all wall/gran model hertz tangential history rolling_friction cdt mesh n_meshes {n} meshes {names}"
+
+
+def run_mesh_from_state(positions, radii, density, velocities=None, *, youngs, poisson,
+                        restitution, mu_s, mu_r, ced, dt, box, skin, meshes, body,
+                        walls=(), gravity=True, angular_velocities=None,
+                        curvature=None, dump_final=True, workdir=None,
+                        timeout=None) -> dict:
+    """Run a custom LIGGGHTS deck with STL mesh walls from an exact particle state.
+
+    As :func:`run_from_state` (same data file, material block, pair style,
+    integrator and gravity; walls share the particle material, type 1, and
+    have no cohesion), plus ``meshes``: a sequence of ``(name, triangles)``
+    written to ``name.stl`` and loaded as ``fix name all mesh/surface file
+    name.stl type 1`` (``curvature`` in degrees if given), all in one
+    ``fix meshwalls ... wall/gran ... mesh`` (hertz, tangential history,
+    rolling_friction cdt).  ``walls`` adds primitive walls (see run_from_state).
+    ``body`` is the rest of the deck (text): computes, thermo, ``fix
+    move/mesh``, runs, loops; it must contain at least one ``run``.  The
+    final state is dumped after it (%.17g).
+
+    Returns ``positions``, ``radii``, ``velocities``, ``angular_velocities``
+    (NaN rows for lost particles), ``loops`` (all "Loop time" lines: time,
+    procs, steps, atoms), ``loop_time`` (sum), ``steps`` (sum), ``atoms`` (at
+    the end), ``n_lost``, ``wall_time``, ``thermo``, ``stdout``, ``deck``.
+    """
+    pos = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
+    n = len(pos)
+    if n == 0:
+        raise ValueError("no particles")
+    rad = np.broadcast_to(np.asarray(radii, dtype=np.float64), (n,)).copy()
+    b = _parse_box(box)
+    if dt <= 0 or skin <= 0:
+        raise ValueError("dt > 0 and skin > 0 are required")
+    meshes = [(str(nm), np.asarray(tr, dtype=np.float64)) for nm, tr in meshes]
+    if not meshes:
+        raise ValueError("no meshes (use run_from_state for primitive walls only)")
+    for nm, _ in meshes:
+        if not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*", nm):
+            raise ValueError(f"bad mesh name {nm!r}")
+    curv = "" if curvature is None else f" curvature {_f(curvature)}"
+    lines = [
+        *_deck_head(skin, dt, youngs, poisson, restitution, mu_s, mu_r, ced),
+        *[f"fix {nm} all mesh/surface file {nm}.stl type 1{curv}" for nm, _ in meshes],
+        _MESH_WALL.format(n=len(meshes), names=" ".join(nm for nm, _ in meshes)),
+        *_wall_lines(walls, 1),
+        "fix integr all nve/sphere",
+    ]
+    if gravity:
+        lines.append("fix gravi all gravity 9.81 vector 0 0 -1")
+    lines.append(str(body).rstrip("\n"))
+    if dump_final:
+        fmt = "%d %d" + " %.17g" * 10
+        lines.append("write_dump all custom final.dump id type x y z vx vy vz "
+                     f'omegax omegay omegaz radius modify sort id format "{fmt}"')
+    lines.append("")
+    deck = "\n".join(lines)
+    out: dict[str, Any] = {"deck": deck}
+    with _Workdir(workdir) as wd:
+        for nm, tr in meshes:
+            write_stl(os.path.join(wd, f"{nm}.stl"), tr, nm)
+        _write_data(os.path.join(wd, "data.txt"), pos, rad, density, velocities,
+                    angular_velocities, b, 1)
+        info = _run_deck(wd, deck, timeout)
+        if dump_final:
+            out.update(_read_final_dump(os.path.join(wd, "final.dump"), n))
+    if not info["loops"]:
+        raise LiggghtsError("no 'Loop time' line in LIGGGHTS output")
+    loops = [(float(a), int(p), int(s), int(m)) for a, p, s, m in info["loops"]]
+    lt = sum(x[0] for x in loops)
+    steps = sum(x[2] for x in loops)
+    atoms = loops[-1][3]
+    out.update({
+        "loops": loops, "loop_time": lt, "steps": steps, "atoms": atoms,
+        "n_lost": n - atoms, "wall_time": info["wall_time"], "thermo": info["thermo"],
+        "stdout": info["stdout"],
+        "throughput": (sum(x[2] * x[3] for x in loops) / lt) if lt > 0 else math.nan,
+    })
+    return out
+
+
+def _markers(text: str, key: str) -> list[list[float]]:
+    """Numbers printed by ``print "KEY a b ..."`` lines of a deck."""
+    out = []
+    for ln in text.splitlines():
+        s = ln.split()
+        if s and s[0] == key:
+            out.append([float(v) for v in s[1:]])
+    return out
+
+
+def heap_lift_from_state(positions, radii, density, velocities=None, angular_velocities=None,
+                         *, youngs, poisson, restitution, mu_s, mu_r, ced, dt, skin,
+                         tube_radius, tube_length, support_radius, lift_speed, clearance,
+                         rest_energy, check_steps, max_steps, box, n_facets=180,
+                         mesh_dz=None, workdir=None, timeout=None) -> dict:
+    """GranuHeap from a filled tube: lift the tube, let the heap settle, in LIGGGHTS.
+
+    Geometry: the support is a flat mesh disc of ``support_radius`` at z = 0
+    (:func:`disc_mesh`), the tube a mesh cylinder of ``tube_radius`` from z = 0
+    to ``tube_length`` (:func:`cylinder_mesh`), lifted with ``fix move/mesh
+    linear/variable`` at ``lift_speed`` [m/s] from step 0.  Particles that
+    leave ``box`` (xlo, xhi, ylo, yhi, zlo, zhi; run-off falls below zlo) are
+    lost (the sink).  The box must contain the tube at its highest.
+
+    Procedure (the twin's, checked every ``check_steps`` steps): lift until
+    the tube's bottom edge is above the highest sphere over the support by
+    more than ``clearance`` (sphere over the support: sqrt(x^2 + y^2) - r <
+    support_radius and z + r > 0; top = max z + r), then stop the tube and
+    run until the kinetic energy per particle (translation + rotation) is
+    below ``rest_energy`` [J].  Each phase is capped at ``max_steps``; the
+    caller compares the total with its own time limit.
+
+    Returns :func:`run_mesh_from_state`'s dict plus ``cleared`` (bool),
+    ``steps_cleared`` (step at which the tube stopped), ``rested`` (bool),
+    ``steps_rest`` (step of the rest check that passed, else the last),
+    ``ke_per_particle`` at the end, ``lift_height`` (tube travel, m).
+    """
+    chunk = int(check_steps)
+    nmax = max(1, int(math.ceil(int(max_steps) / chunk)))
+    meshes = [
+        ("support", disc_mesh(support_radius, n_facets=n_facets)),
+        ("tube", cylinder_mesh(tube_radius, 0.0, tube_length, n_facets=n_facets,
+                               max_dz=mesh_dz)),
+    ]
+    v, clr = float(lift_speed), float(clearance)
+    body = f"""\
+compute erot all erotate/sphere
+compute rad all property/atom radius
+variable ontop atom (sqrt(x*x+y*y)-c_rad<{_f(support_radius)})*(z+c_rad>0)*(z+c_rad)
+compute top all reduce max v_ontop
+variable kepp equal (ke+c_erot)/atoms
+variable zero equal 0.0
+variable vlift equal {_f(v)}
+variable tz equal {_f(v)}*step*{_f(dt)}
+variable clr equal v_tz>(c_top+{_f(clr)})
+variable stepnow equal step
+fix lift all move/mesh mesh tube linear/variable v_zero v_zero v_vlift
+thermo_style custom step atoms ke c_erot v_kepp c_top v_tz cpu
+thermo {chunk}
+thermo_modify lost ignore norm no format float %.10g
+variable a loop {nmax}
+label liftloop
+run {chunk}
+if "${{clr}} > 0" then "jump SELF lifted"
+next a
+jump SELF liftloop
+label lifted
+print "LIFTSTOP ${{stepnow}} ${{clr}} ${{tz}}"
+variable vlift equal 0.0
+variable b loop {nmax}
+label settleloop
+run {chunk}
+if "${{kepp}} < {_f(rest_energy)}" then "jump SELF rested"
+next b
+jump SELF settleloop
+label rested
+print "RESTSTOP ${{stepnow}} ${{kepp}}"
+"""
+    res = run_mesh_from_state(positions, radii, density, velocities, youngs=youngs,
+                              poisson=poisson, restitution=restitution, mu_s=mu_s, mu_r=mu_r,
+                              ced=ced, dt=dt, box=box, skin=skin, meshes=meshes, body=body,
+                              angular_velocities=angular_velocities, workdir=workdir,
+                              timeout=timeout)
+    lift = _markers(res["stdout"], "LIFTSTOP")
+    rest = _markers(res["stdout"], "RESTSTOP")
+    if not lift or not rest:
+        raise LiggghtsError("heap deck did not print its LIFTSTOP / RESTSTOP markers")
+    s_clear, cleared, tz = lift[-1]
+    s_rest, kepp = rest[-1]
+    res.update({"cleared": bool(cleared > 0), "steps_cleared": int(s_clear),
+                "lift_height": float(tz), "steps_rest": int(s_rest),
+                "ke_per_particle": float(kepp), "rested": bool(kepp < rest_energy)})
+    return res
+
+
+def orifice_discharge_from_state(positions, radii, density, velocities=None,
+                                 angular_velocities=None, *, youngs, poisson, restitution,
+                                 mu_s, mu_r, ced, dt, skin, tube_radius, tube_length,
+                                 plate_radius, orifice_diameter, plate_thickness=0.0,
+                                 bore_gap=0.0, sample_steps, record_steps, box,
+                                 n_facets=180, mesh_dz=None, workdir=None,
+                                 timeout=None) -> dict:
+    """GranuFlow discharge from a filled tube through an open orifice, in LIGGGHTS.
+
+    Geometry: the orifice plate is a flat mesh annulus at z = 0 (outer radius
+    ``plate_radius``, hole ``orifice_diameter``), the tube a mesh cylinder of
+    ``tube_radius`` from z = 0 to ``tube_length``; with ``plate_thickness`` >
+    0 the orifice's bore is a mesh cylinder of the hole's radius from z =
+    -plate_thickness to -bore_gap (the twin's geometry).  The hole is open from
+    step 0 ("instant" opening).  Particles that leave ``box`` are lost (the
+    sink, below the plate).
+
+    The mass left in the box (``mass(all)``) and the atom count are written
+    every ``sample_steps`` for ``record_steps`` steps.  Returns
+    :func:`run_mesh_from_state`'s dict plus ``time_s`` (samples, from 0),
+    ``discharged_kg`` (initial mass minus mass left), ``atoms_t``.
+    """
+    hole = 0.5 * float(orifice_diameter)
+    meshes = [("plate", disc_mesh(plate_radius, hole, n_facets=n_facets)),
+              ("tube", cylinder_mesh(tube_radius, 0.0, tube_length, n_facets=n_facets,
+                                     max_dz=mesh_dz))]
+    if plate_thickness > 0:
+        meshes.append(("bore", cylinder_mesh(hole, -float(plate_thickness), -float(bore_gap),
+                                             n_facets=n_facets)))
+    body = f"""\
+variable mtot equal mass(all)
+thermo_style custom step atoms v_mtot cpu
+thermo {int(sample_steps)}
+thermo_modify lost ignore norm no format float %.15g
+run {int(record_steps)}
+"""
+    pos = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
+    rad = np.broadcast_to(np.asarray(radii, dtype=np.float64), (len(pos),))
+    rho = np.broadcast_to(np.asarray(density, dtype=np.float64), (len(pos),))
+    m0 = float(np.sum(rho * 4.0 / 3.0 * math.pi * rad ** 3))
+    res = run_mesh_from_state(pos, rad, density, velocities, youngs=youngs, poisson=poisson,
+                              restitution=restitution, mu_s=mu_s, mu_r=mu_r, ced=ced, dt=dt,
+                              box=box, skin=skin, meshes=meshes, body=body,
+                              angular_velocities=angular_velocities, workdir=workdir,
+                              timeout=timeout)
+    th = res["thermo"]
+    key = "v_mtot" if "v_mtot" in th else "mtot"  # LIGGGHTS 3.8 drops the v_ prefix
+    if key not in th or "Step" not in th:
+        raise LiggghtsError("no mass record in the LIGGGHTS thermo output")
+    res.update({"time_s": th["Step"] * float(dt), "discharged_kg": m0 - th[key],
+                "atoms_t": th["Atoms"].astype(int), "fill_mass_kg": m0})
+    return res

@@ -83,12 +83,36 @@ def damping_beta(restitution: float) -> float:
 class ContactLaw:
     """Parameters of one contact pair type (particle-particle or particle-wall).
 
+    Base model (style ``hertz/mindlin/cdt/sjkr``, the reference study's):
+
     restitution: coefficient of restitution e in (0, 1].
     mu_s: sliding (Coulomb) friction coefficient, >= 0.
     mu_r: CDT rolling friction coefficient, >= 0.
     ced: SJKR cohesive energy density [J/m^3], >= 0.
-    cohesion: for particle-wall laws only, whether SJKR acts at the wall (off in the
-        reference twins).  Particle-particle cohesion is always governed by ``ced``.
+    cohesion: for particle-wall laws only, whether the particle ``ced`` acts at the wall
+        (off in the reference twins).  Particle-particle cohesion is governed by ``ced``.
+
+    Model extensions (:data:`EXTENSIONS`): each a physical mechanism whose null value
+    (the default) gives back the base model exactly, bit for bit.
+
+    wall_friction: particle-wall mu_s and mu_r as this multiple of the particle-particle
+        ones (1: the base model ties them together).
+    wall_ced: particle-wall SJKR cohesive energy density [J/m^3] (0: none), used where
+        the wall law does not take the particle ``ced`` (``cohesion`` False).
+    rolling_damping: viscous rolling damping ratio eta_r of the EPSD model (Ai et al.
+        2011, model C; LIGGGHTS ``epsd2``): a dashpot torque C_r (wi - wj), C_r = 2 eta_r
+        sqrt(I_r k_r), k_r = 2.25 kn mu_r^2 R*^2, I_r = 1 / sum 1/(7/5 m R^2), added to the
+        CDT torque (0: CDT alone).
+    cohesion_range: range of cohesion beyond contact as a fraction c of R* (a bridge, in
+        the spirit of liquid-bridge and ``sjkr2``-type models): across a gap g < c R* the
+        pair attracts with F = ced pi R* (c R*) (1 - g / (c R*)), and while overlapping
+        with F = ced pi c R*^2 on top of SJKR (0: cohesion only in contact).  Acts
+        between particles, not at walls.
+    restitution_slope: velocity-dependent restitution e(v) = e / (1 + s |v_n|), v_n the
+        instantaneous normal relative speed, s in s/m (0: constant e).
+    air_drag: interstitial air drag, as a multiple of the drag of still air at 20 C
+        (Schiller-Naumann, viscosity 1.81e-5 Pa s, density 1.204 kg/m^3), on every
+        particle of the world (0: vacuum, the base model; 1: real air).
     """
 
     restitution: float = 0.5
@@ -96,11 +120,17 @@ class ContactLaw:
     mu_r: float = 0.1
     ced: float = 0.0
     cohesion: bool = True
+    wall_friction: float = 1.0
+    wall_ced: float = 0.0
+    rolling_damping: float = 0.0
+    cohesion_range: float = 0.0
+    restitution_slope: float = 0.0
+    air_drag: float = 0.0
 
     def __post_init__(self):
         e = finite_number("restitution", self.restitution)
         _check(0.0 < e <= 1.0, f"restitution must be in (0, 1], got {self.restitution!r}")
-        for name in ("mu_s", "mu_r", "ced"):
+        for name in ("mu_s", "mu_r", "ced", *EXTENSIONS):
             v = finite_number(name, getattr(self, name))
             _check(v >= 0.0, f"{name} must be >= 0, got {getattr(self, name)!r}")
 
@@ -108,13 +138,34 @@ class ContactLaw:
     def beta(self) -> float:
         return damping_beta(self.restitution)
 
+    @property
+    def extensions(self) -> dict:
+        """The extension parameters that differ from their null values."""
+        return {k: getattr(self, k) for k, null in EXTENSIONS.items()
+                if getattr(self, k) != null}
+
     def with_(self, **changes) -> "ContactLaw":
         return replace(self, **changes)
 
 
+EXTENSIONS = {"wall_friction": 1.0, "wall_ced": 0.0, "rolling_damping": 0.0,
+              "cohesion_range": 0.0, "restitution_slope": 0.0, "air_drag": 0.0}
+"""Null value of every contact-law extension of :class:`ContactLaw`."""
+
+
 def wall_law_from(particle_law: ContactLaw, cohesion: bool = False) -> ContactLaw:
-    """The reference twins' wall law: the particle set, without wall cohesion."""
-    return replace(particle_law, cohesion=cohesion)
+    """The particle-wall law of a particle-particle law: the same parameters (the
+    reference twins' choice) with mu_s and mu_r times ``wall_friction``; SJKR at the wall
+    with the particle ``ced`` if ``cohesion``, else with ``wall_ced`` (none by default).
+    Bridging and air drag are particle-particle and per-particle effects: off here."""
+    law = particle_law
+    f = law.wall_friction
+    if cohesion:
+        ced, on = law.ced, True
+    else:
+        ced, on = law.wall_ced, law.wall_ced > 0.0
+    return replace(law, mu_s=law.mu_s * f, mu_r=law.mu_r * f, ced=ced, cohesion=on,
+                   wall_friction=1.0, wall_ced=0.0, cohesion_range=0.0, air_drag=0.0)
 
 
 # ----------------------------------------------------------------------------------
@@ -179,6 +230,22 @@ class SizeDistribution:
         d = np.asarray(self.diameters)
         return float(np.dot(self.fractions, math.pi / 6.0 * d**3))
 
+    def widened(self, factor: float) -> "SizeDistribution":
+        """The distribution with its spread in log-diameter times ``factor`` about the
+        volume-weighted mean D[4,3], which is kept: every diameter d becomes
+        k D43 (d / D43)^factor with k restoring D[4,3]; the number fractions stay.
+        ``factor`` 1 gives back this distribution exactly (the null value of the
+        size-distribution-width extension); 0 a monodisperse one of D[4,3]."""
+        f = finite_number("psd_width", factor)
+        _check(f >= 0.0, f"psd_width must be >= 0, got {factor!r}")
+        if f == 1.0:
+            return self
+        d43 = self.volume_weighted_mean()
+        d = d43 * (np.asarray(self.diameters) / d43) ** f
+        p = np.asarray(self.fractions)
+        d *= d43 / float((p * d**4).sum() / (p * d**3).sum())
+        return SizeDistribution(tuple(d.tolist()), self.fractions)
+
     def sample(self, n: int, rng: np.random.Generator) -> np.ndarray:
         """n diameters drawn by number fraction (seeded generator)."""
         _check(n >= 0, f"particle count must be >= 0, got {n!r}")
@@ -233,32 +300,49 @@ class TimeStepLimits:
     rayleigh: T_R of the smallest particle.
     contact: elastic Hertz contact time of two smallest particles meeting at
         ``impact_speed``.
-    limit: the largest accepted step, min(0.5 T_R, 0.3 t_c).  An undamped linear
-        contact goes unstable at dt = 2 t_c / pi ~ 0.64 t_c with velocity Verlet, and
-        damping lowers that, so 0.3 t_c keeps a factor of two; 0.5 T_R is the usual upper
-        end of the Rayleigh criterion (0.2-0.4 T_R is common practice).
+    restitution: the lowest restitution of the contact laws (at ``impact_speed``).
+    damped: the bound of the damped tangential-rotational mode,
+        0.6 (sqrt(1 + z^2) - z) T_R, z = sqrt(5/6) |beta| sqrt(7/2) its damping ratio
+        (the tangential dashpot, sized on m*, acts on the effective mass 2/7 m* of a
+        sliding-rolling pair of solid spheres).  The form is that of an explicit damped
+        oscillator, omega dt < 2 (sqrt(1 + z^2) - z); the factor 0.6 is measured: heaps
+        of the ``tiny`` preset with mu_s = 1 (the Coulomb cap rarely cuts the dashpot)
+        ran stably at 0.26 T_R and blew up at 0.29 T_R with e = 0.1, blew up at
+        0.38 T_R with e = 0.2 and ran at 0.38 T_R with e = 0.3 (z = 1.01, 0.78, 0.61).
+        Above e of about 0.45 it does not bind.
+    limit: the largest accepted step, min(0.5 T_R, 0.3 t_c, damped).  An undamped
+        linear contact goes unstable at dt = 2 t_c / pi ~ 0.64 t_c with velocity Verlet,
+        and damping lowers that, so 0.3 t_c keeps a factor of two; 0.5 T_R is the usual
+        upper end of the Rayleigh criterion (0.2-0.4 T_R is common practice).
     default: 0.2 T_R (capped by the limit).
     """
 
     rayleigh: float
     contact: float
     impact_speed: float
+    restitution: float = 1.0
+    damped: float = field(init=False)
     limit: float = field(init=False)
     default: float = field(init=False)
 
     def __post_init__(self):
-        object.__setattr__(self, "limit", min(0.5 * self.rayleigh, 0.3 * self.contact))
+        z = math.sqrt(5.0 / 6.0 * 3.5) * abs(damping_beta(self.restitution))
+        object.__setattr__(self, "damped", 0.6 * (math.sqrt(1.0 + z * z) - z) * self.rayleigh)
+        object.__setattr__(self, "limit", min(0.5 * self.rayleigh, 0.3 * self.contact,
+                                              self.damped))
         object.__setattr__(self, "default", min(0.2 * self.rayleigh, self.limit))
 
 
-def time_step_limits(radius_min: float, material: Material,
-                     impact_speed: float = 1.0) -> TimeStepLimits:
+def time_step_limits(radius_min: float, material: Material, impact_speed: float = 1.0,
+                     restitution: float = 1.0) -> TimeStepLimits:
     _check(radius_min > 0, f"radius must be > 0 m, got {radius_min!r}")
     _check(impact_speed > 0, f"impact_speed must be > 0 m/s, got {impact_speed!r}")
+    _check(0.0 < restitution <= 1.0, f"restitution must be in (0, 1], got {restitution!r}")
     m = material.density * 4.0 / 3.0 * math.pi * radius_min**3
     y_eff = effective_youngs(material, material)
     tc = hertz_contact_time(0.5 * m, 0.5 * radius_min, y_eff, impact_speed)
-    return TimeStepLimits(rayleigh_time(radius_min, material), tc, impact_speed)
+    return TimeStepLimits(rayleigh_time(radius_min, material), tc, impact_speed,
+                          restitution)
 
 
 def check_time_step(dt: float, limits: TimeStepLimits) -> float:
@@ -268,6 +352,7 @@ def check_time_step(dt: float, limits: TimeStepLimits) -> float:
         raise ValueError(
             f"time step dt = {dt:.3g} s is above the stability limit {limits.limit:.3g} s "
             f"(0.5 x Rayleigh time {limits.rayleigh:.3g} s, 0.3 x Hertz contact time "
-            f"{limits.contact:.3g} s at {limits.impact_speed:g} m/s); "
+            f"{limits.contact:.3g} s at {limits.impact_speed:g} m/s, damped mode "
+            f"{limits.damped:.3g} s at e = {limits.restitution:.3g}); "
             f"the default would be {limits.default:.3g} s")
     return dt

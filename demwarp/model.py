@@ -151,13 +151,16 @@ class ModelBuilder:
 
     def add_world(self, positions, radii, *, material: Material, law: ContactLaw,
                   box, walls=(), wall_law: ContactLaw | None = None,
-                  velocities=None, spins=None, label: str = "") -> int:
+                  velocities=None, spins=None, label: str = "",
+                  wall_overlap: float = 0.05) -> int:
         """Add a world and return its index.
 
         positions (n x 3) [m] and radii (n) [m] of its particles, relative to the world's
         own origin; ``box`` = (lo, hi) corners of the sink box: particles that leave it are
         removed and counted.  ``wall_law`` defaults to ``law`` without wall cohesion (the
-        reference twins' choice).
+        reference twins' choice).  A particle overlapping a wall by more than
+        ``wall_overlap`` of its radius is refused as a placement error (a bed taken from a
+        settled, loaded state may pass a larger tolerance).
         """
         w = len(self.worlds)
         x = np.asarray(positions, dtype=float)
@@ -189,7 +192,7 @@ class ModelBuilder:
             if x.shape[0]:
                 gap = wall.surface_point_distance(x) - r
                 p = int(np.argmin(gap))
-                if gap[p] < -0.05 * r[p]:
+                if gap[p] < -wall_overlap * r[p]:
                     raise ValueError(
                         f"world {w}: particle {p} at {x[p].tolist()} overlaps wall {k} "
                         f"({wall.name or wall.kind}) by {-gap[p]:.3g} m "
@@ -250,7 +253,8 @@ class Model:
     def wall_law_values(self, w: int, k: int) -> dict:
         world = self.worlds[w]
         if k >= len(world.walls):
-            return _law_values(world.wall_law, world.material, world.material, cohesion=False)
+            return _law_values(world.wall_law, world.material, world.material,
+                               cohesion=world.wall_law.cohesion)
         wall = world.walls[k]
         law = wall.law if wall.law is not None else world.wall_law
         other = wall.material if wall.material is not None else world.material
@@ -259,7 +263,9 @@ class Model:
 
 def _law_values(law: ContactLaw, a: Material, b: Material, cohesion: bool) -> dict:
     return dict(ystar=effective_youngs(a, b), gstar=effective_shear(a, b), beta=law.beta,
-                mu_s=law.mu_s, mu_r=law.mu_r, ced=law.ced if cohesion else 0.0)
+                mu_s=law.mu_s, mu_r=law.mu_r, ced=law.ced if cohesion else 0.0,
+                e0=law.restitution, e_slope=law.restitution_slope,
+                eta_r=law.rolling_damping, bridge=law.cohesion_range, drag=law.air_drag)
 
 
 def lattice_fill(n: int, diameters: np.ndarray, *, center_xy=(0.0, 0.0), radius: float,

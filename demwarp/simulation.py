@@ -103,7 +103,9 @@ class Simulation:
     """A batch of worlds stepping together on one device.
 
     Parameters: ``dt`` (default: :attr:`TimeStepLimits.default`, 0.2 Rayleigh times;
-    refused above the stability limit), ``skin`` [m] (default a quarter of the mean
+    refused above the stability limit, or lowered to it with ``limit_dt`` True, or to the
+    largest step below it that divides the period ``limit_dt`` [s] when that is a
+    number: then ``dt`` is an upper bound, as the twins' presets give it), ``skin`` [m] (default a quarter of the mean
     diameter), ``precision`` "float32" (default) or "float64", ``max_speed`` [m/s] beyond
     which a particle counts as a runaway, ``impact_speed`` [m/s] for the contact-time
     check, ``check_every`` steps between the host's sanity checks, ``graph`` to capture
@@ -113,7 +115,8 @@ class Simulation:
     def __init__(self, model: Model, *, dt: float | None = None, skin: float | None = None,
                  device: str | None = None, precision: str = "float32",
                  max_speed: float = 50.0, impact_speed: float = 1.0,
-                 check_every: int = 200, graph: bool | None = None):
+                 check_every: int = 200, graph: bool | None = None,
+                 limit_dt: bool | float = False):
         self.model = model
         self.device = wp.get_device(device)
         self.kern = K.kernels_for(precision)
@@ -121,7 +124,15 @@ class Simulation:
         r_min = float(model.radius.min())
         r_max = float(model.radius.max())
         soft = min(model.worlds, key=lambda w: w.material.shear_modulus / w.material.density)
-        self.limits = time_step_limits(r_min, soft.material, impact_speed)
+        laws = [w.law for w in model.worlds] + [w.wall_law for w in model.worlds] + \
+            [wall.law for w in model.worlds for wall in w.walls if wall.law is not None]
+        e_min = min(law.restitution / (1.0 + law.restitution_slope * impact_speed)
+                    for law in laws)
+        self.limits = time_step_limits(r_min, soft.material, impact_speed, e_min)
+        if dt is not None and limit_dt is not False and float(dt) > self.limits.limit:
+            dt = self.limits.limit
+            if limit_dt is not True:  # a period the step must divide a whole number of times
+                dt = float(limit_dt) / math.ceil(float(limit_dt) / dt * (1.0 + 1e-12))
         self.dt = self.limits.default if dt is None else check_time_step(dt, self.limits)
         mean_d = 2.0 * float(model.radius.mean())
         self.skin = 0.25 * mean_d if skin is None else float(skin)
@@ -134,8 +145,11 @@ class Simulation:
         self.max_speed = float(max_speed)
         self.check_every = int(check_every)
         self.r_max = r_max
+        # interaction range beyond contact (the cohesion-range extension): pairs that
+        # close to within it are in the neighbour list; R* <= r_max / 2 between particles
+        self.reach = max(w.law.cohesion_range for w in model.worlds) * 0.5 * r_max
         self.state = State(model, self.kern, self.device,
-                           _neighbor_capacity(r_min, r_max, self.skin))
+                           _neighbor_capacity(r_min, r_max, self.skin + self.reach))
         self._setup_worlds()
         self._setup_grid(r_min, r_max)
         self.use_graph = self.device.is_cuda if graph is None else bool(graph)
@@ -182,7 +196,7 @@ class Simulation:
         """Hashed uniform grid: cells one interaction range (2 r_max + skin) wide, a
         power-of-two table of at least 4 n buckets, each holding up to ``bucket_size``
         particles (default: a packing bound for the smallest spheres)."""
-        cell = 2.0 * r_max + self.skin
+        cell = 2.0 * r_max + self.skin + self.reach
         if bucket_size is None:  # twice the packing bound: room for hash collisions
             bound = 0.74 * cell**3 / (4.0 / 3.0 * math.pi * r_min**3)
             bucket_size = int(min(max(math.ceil(2.0 * bound) + 8, 16), 512))
@@ -287,7 +301,7 @@ class Simulation:
                   inputs=[st.packed, st.active, *grid[:3], *grid[3:], st.flags])
         wp.launch(kern.build_neighbor_list, st.n, device=dev,
                   inputs=[st.packed, *grid, st.x, st.radius, st.world, st.active,
-                          kern.scalar(self.skin), st.capacity, *st.strides, *st.nbr,
+                          kern.scalar(self.skin + self.reach), st.capacity, *st.strides, *st.nbr,
                           *st.scratch, st.x_ref, st.flags, st.rebuild])
 
     def _rebuild(self):

@@ -7,6 +7,8 @@
                                 [--limit N] [--device D] [--batch-size B]
     demwarp study analyze DIR
     demwarp study report DIR
+    demwarp calibrate MEASURED [--twin T] [--preset P] [--free ...] [--out DIR] [--json]
+    demwarp diagnose MEASURED [--preset P] [--holdout COND=V ...] [--out DIR] [--json]
 """
 
 from __future__ import annotations
@@ -177,12 +179,120 @@ def _study(argv) -> int:
     return 0
 
 
+def _discrepancy_parser(action: str) -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog=f"demwarp {action}")
+    p.add_argument("measured", help="measured-data file (.csv, .toml or .nc; see "
+                                    "studies/measured.py)")
+    p.add_argument("--twin", action="append", choices=["drum", "flow", "heap"], default=None,
+                   help="use only this instrument's observations (repeatable)")
+    p.add_argument("--preset", default="micro",
+                   help="twin preset, or INSTRUMENT=PRESET,... (default micro)")
+    p.add_argument("--free", nargs="+", default=["restitution", "mu_s", "mu_r", "ced"],
+                   help="base parameters to fit (the others stay at --fixed / defaults)")
+    p.add_argument("--fixed", nargs="*", default=[], metavar="NAME=VALUE")
+    p.add_argument("--series", default=None, help="use only this measurement series")
+    p.add_argument("--n-design", type=int, default=None)
+    p.add_argument("--n-rep", type=int, default=3, help="seeds of each confirming run")
+    p.add_argument("--n-probe", type=int, default=2,
+                   help="seeds of each candidate's probe run (diagnose)")
+    p.add_argument("--device", default=None)
+    p.add_argument("--out", default=None, help="output folder (default runs/ACTION-NAME); "
+                                               "simulations are cached there")
+    p.add_argument("--json", action="store_true")
+    if action == "diagnose":
+        p.add_argument("--holdout", nargs="*", default=None, metavar="COND=VALUE",
+                       help="held-out conditions, e.g. rpm=60 (default: the highest of "
+                            "each instrument with 3 or more; 'none' for none)")
+    return p
+
+
+def _discrepancy(action: str, argv) -> int:
+    from pathlib import Path
+
+    import numpy as np
+
+    from . import discrepancy as D
+    from .measured import read_measured
+
+    args = _discrepancy_parser(action).parse_args(argv)
+    try:
+        m = read_measured(args.measured)
+        if args.twin:
+            m = m.select(np.isin(m.instrument, args.twin))
+        if args.series is not None:
+            m = m.select(m.series == args.series)
+        if len(m) == 0:
+            raise ValueError("no observations left after --twin/--series")
+        preset = args.preset
+        if "=" in preset:
+            preset = dict(item.split("=", 1) for item in preset.split(","))
+        fixed = dict(D.DEFAULT_FIXED)
+        for item in args.fixed:
+            k, _, v = item.partition("=")
+            fixed[k] = float(v)
+        out = Path(args.out or Path("runs") / f"{action}-{Path(args.measured).stem}")
+        log = (lambda msg: print(msg, file=sys.stderr, flush=True))
+        fwd = D.TwinForward(m, preset, fixed=fixed, device=args.device, cache=out,
+                            progress=log)
+        if action == "calibrate":
+            cal = D.calibrate(m, fwd, args.free, n_design=args.n_design, n_rep=args.n_rep,
+                              progress=log)
+            out.mkdir(parents=True, exist_ok=True)
+            D.calibration_dataset(m, cal).to_netcdf(out / "calibration.nc")
+            summary = D._cal_summary(cal)
+            summary["residuals"] = D.residual_table(m, cal)
+            summary["structure"] = D.structure_tests(m, cal.residuals(m), cal.use)
+            summary["series"] = D.series_consistency(m, cal)
+            summary["series_overlap"] = D.series_discrepancy(m)
+            (out / "calibration.json").write_text(json.dumps(summary, indent=1, default=float))
+            if args.json:
+                print(json.dumps(summary, default=float))
+            else:
+                print(f"chi2/dof {cal.chi2_per_dof:.2f} (p = {cal.p_value:.2g}); estimates:")
+                for k, v, e in zip(cal.free, cal.estimate, cal.stderr):
+                    print(f"  {k} = {v:.4g} +- {e:.2g} ({cal.determined[k]}ly determined)")
+                for t in cal.tradeoffs:
+                    print("  " + t["note"])
+                for r in summary["residuals"]:
+                    print(f"  {r['observation']}: measured {r['measured']:.4g}, simulated "
+                          f"{r['simulated']:.4g}, residual {r['residual_sigma']:+.2f} sigma")
+                for t in summary["structure"]:
+                    print(f"  trend of {t['measure']} residuals along {t['condition']}"
+                          f"{' [' + t['series'] + ']' if t['series'] else ''}: "
+                          f"{t['slope_sigma_per_unit']:+.3g} sigma per unit, p = "
+                          f"{t['p_value']:.2g}")
+                for key in ("series_overlap", "series"):
+                    if summary[key]:
+                        print(summary[key]["verdict"])
+                print(out / "calibration.nc")
+            return 0
+        held = None if args.holdout is None else D.parse_holdout(m, args.holdout)
+        result = D.diagnose(m, fwd, free=args.free, holdout=held, n_rep=args.n_rep,
+                            n_probe=args.n_probe, n_design=args.n_design, progress=log)
+        paths = D.write_report(m, result, out)
+    except ValueError as e:
+        print(f"demwarp {action}: {e}", file=sys.stderr)
+        return 1
+    if args.json:
+        print(json.dumps(D.public(result), default=float))
+    else:
+        print(f"base chi2/dof {result['chi2_per_dof_base']:.2f} (p = "
+              f"{result['p_value_base']:.2g}); {result['verdict']}; extended chi2/dof "
+              f"{result['chi2_per_dof_extended']:.2f}; held-out error "
+              f"{result['heldout_error_base']:.2f} -> {result['heldout_error_extended']:.2f} "
+              "sigma")
+        print(paths[-1])
+    return 0
+
+
 def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     if argv and argv[0] == "twin":
         return _twin(argv[1:])
     if argv and argv[0] == "study":
         return _study(argv[1:])
+    if argv and argv[0] in ("calibrate", "diagnose"):
+        return _discrepancy(argv[0], argv[1:])
     p = argparse.ArgumentParser(prog="demwarp", description="DEM in Warp with digital twins")
     sub = p.add_subparsers(dest="command", required=True)
     v = sub.add_parser("validate", help="run the validation cases against theory and LIGGGHTS")
@@ -200,6 +310,8 @@ def main(argv=None) -> int:
     d.add_argument("--out", default=None)
     sub.add_parser("twin", help="run a digital twin (demwarp twin NAME --help)")
     sub.add_parser("study", help="run, analyse and report a study (demwarp study --help)")
+    sub.add_parser("calibrate", help="calibrate the base model to measured data")
+    sub.add_parser("diagnose", help="calibrate, find what the model gets wrong, extend it")
     args = p.parse_args(argv)
     return {"validate": _validate, "demo": _demo}[args.command](args)
 

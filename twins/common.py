@@ -33,12 +33,20 @@ from pathlib import Path
 
 import numpy as np
 
-from demwarp.materials import (ContactLaw, Material, SizeDistribution, finite_number,
-                               wall_law_from)
+from demwarp.materials import (EXTENSIONS, ContactLaw, Material, SizeDistribution,
+                               finite_number, time_step_limits, wall_law_from)
 
 PARAMETER_NAMES = ("restitution", "mu_s", "mu_r", "ced")
 DEFAULT_PARAMETERS = {"restitution": 0.5, "mu_s": 0.5, "mu_r": 0.1, "ced": 0.0}
 PARAMETER_UNITS = {"restitution": "1", "mu_s": "1", "mu_r": "1", "ced": "J m-3"}
+EXTENSION_PARAMETERS = {**EXTENSIONS, "psd_width": 1.0}
+"""Model extensions a twin takes as parameters, with their null values (the base model):
+the contact-law extensions of :class:`demwarp.materials.ContactLaw` and ``psd_width``,
+the spread of the size distribution in log-diameter about its D[4,3]
+(:meth:`demwarp.materials.SizeDistribution.widened`)."""
+EXTENSION_UNITS = {"wall_friction": "1", "wall_ced": "J m-3", "rolling_damping": "1",
+                   "cohesion_range": "1", "restitution_slope": "s m-1", "air_drag": "1",
+                   "psd_width": "1"}
 NOMINAL_PACKING = 0.60
 """Solid fraction assumed to turn a nominal fill level into a particle count."""
 
@@ -53,20 +61,22 @@ def parse_parameters(params=None, **overrides) -> dict:
     """A complete, checked parameter dict from ``params`` (a mapping or None) and keyword
     overrides (None values are ignored).  Missing names take :data:`DEFAULT_PARAMETERS`;
     unknown names, restitution outside (0, 1] and negative mu_s, mu_r or ced raise
-    ``ValueError`` naming the value."""
+    ``ValueError`` naming the value.  Model extensions (:data:`EXTENSION_PARAMETERS`)
+    are kept only where given, and must be >= 0."""
     out = dict(DEFAULT_PARAMETERS)
     given = {} if params is None else dict(params)
     given.update({k: v for k, v in overrides.items() if v is not None})
     for key, value in given.items():
-        if key not in PARAMETER_NAMES:
+        if key not in PARAMETER_NAMES and key not in EXTENSION_PARAMETERS:
             raise ValueError(f"unknown parameter {key!r}; the parameters are "
-                             f"{', '.join(PARAMETER_NAMES)}")
+                             f"{', '.join(PARAMETER_NAMES)} and the extensions "
+                             f"{', '.join(EXTENSION_PARAMETERS)}")
         out[key] = _number(key, value)
     e = out["restitution"]
     if not 0.0 < e <= 1.0:
         raise ValueError(f"restitution must be in (0, 1], got {e!r}")
-    for key in ("mu_s", "mu_r", "ced"):
-        if out[key] < 0.0:
+    for key in ("mu_s", "mu_r", "ced", *EXTENSION_PARAMETERS):
+        if key in out and out[key] < 0.0:
             raise ValueError(f"{key} must be >= 0, got {out[key]!r}")
     return out
 
@@ -74,12 +84,56 @@ def parse_parameters(params=None, **overrides) -> dict:
 def contact_law(params: dict) -> ContactLaw:
     """The particle-particle law of a (checked) parameter dict."""
     p = parse_parameters(params)
-    return ContactLaw(p["restitution"], p["mu_s"], p["mu_r"], p["ced"])
+    ext = {k: p[k] for k in EXTENSIONS if k in p}
+    return ContactLaw(p["restitution"], p["mu_s"], p["mu_r"], p["ced"], **ext)
+
+
+def particle_sizes(preset: "Preset", params: dict) -> SizeDistribution:
+    """The size distribution of a parameter set: the preset's, widened by the
+    ``psd_width`` extension (1, the null value, is the preset's own)."""
+    return preset.sizes.widened(parse_parameters(params).get("psd_width", 1.0))
 
 
 def wall_law(params: dict) -> ContactLaw:
     """The particle-wall law: the particle set without wall cohesion (reference twins)."""
     return wall_law_from(contact_law(params), cohesion=False)
+
+
+def time_step_of(preset: "Preset", params: dict, period: float | None = None) -> float:
+    """The step a parameter set runs at: the preset's, lowered where the engine's
+    stability limit for this set (its smallest particle, its restitution at 1 m/s; see
+    :class:`demwarp.materials.TimeStepLimits`) is below it, and then to a whole fraction
+    of ``period`` if given (a sampling period the steps must divide)."""
+    law = contact_law(params)
+    sizes = particle_sizes(preset, params)
+    e = law.restitution / (1.0 + law.restitution_slope)
+    dt = preset.dt
+    limit = time_step_limits(0.5 * sizes.d_min, preset.material, 1.0, e).limit
+    if dt is None or dt > limit:
+        dt = limit if dt is not None else time_step_limits(
+            0.5 * sizes.d_min, preset.material, 1.0, e).default
+        if period is not None:
+            dt = period / math.ceil(period / dt * (1.0 + 1e-12))
+    return float(dt)
+
+
+def split_by_time_step(run, preset: "Preset", sets, seeds, period=None, **kwargs):
+    """Worlds that need different time steps cannot share one simulation without changing
+    each other's results: when the parameter sets of a batch need different steps
+    (:func:`time_step_of`), run each group of equal steps as its own batch with
+    ``run(sets, preset=, seeds=, **kwargs)`` and return the records in the given order, so
+    that every world gives what it gives alone.  None when one step serves all."""
+    steps = [time_step_of(preset, s, period) for s in sets]
+    if len(set(steps)) <= 1:
+        return None
+    out = [None] * len(sets)
+    for dt in sorted(set(steps)):
+        idx = [i for i, d in enumerate(steps) if d == dt]
+        recs = run([sets[i] for i in idx], preset=preset, seeds=[seeds[i] for i in idx],
+                   **kwargs)
+        for i, rec in zip(idx, recs):
+            out[i] = rec
+    return out
 
 
 def parameter_sets(sets) -> list[dict]:
@@ -358,7 +412,7 @@ def pour_tube(counts, sizes: SizeDistribution, material: Material, laws, seeds, 
                            Wall.cylinder([0, 0, 0], [0, 0, 1], tube_radius, top, name="tube")],
                     box=([-2 * tube_radius, -2 * tube_radius, -0.01],
                          [2 * tube_radius, 2 * tube_radius, top]))
-    sim = Simulation(b.finalize(), dt=dt, device=device)
+    sim = Simulation(b.finalize(), dt=dt, device=device, limit_dt=True)
     rest = settle_until_rest(sim, threshold, time_limit, check_s=check_s, min_time=min_time)
     return sim, rest
 

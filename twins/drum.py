@@ -196,7 +196,15 @@ def _make_presets() -> dict:
         sizes=scaled_distribution(ref, 4.5), dt=4.5e-5, fill_max_s=1.5,
         spinup_window_s=0.1, spinup_block=4, spinup_angle_tol_deg=1.5,
         spinup_energy_tol=0.1, spinup_max_s=2.5, n_images=6, image_interval_s=0.15)
-    return {p.name: p for p in (paper, small, tiny)}
+    micro = paper.with_(
+        name="micro", note="diameters x6 (D43 6.6 mm, about 180 particles, three "
+        "across the depth), dt x6, 4 images 0.1 s apart, spin-up windows 0.1 s in blocks "
+        "of 3 up to 1.5 s: for the discrepancy workflow's tests (a speed in a few seconds "
+        "on one CPU core); a coarse bed whose measures are trends only",
+        sizes=scaled_distribution(ref, 6.0), dt=6.0e-5, fill_max_s=1.0,
+        spinup_window_s=0.1, spinup_block=3, spinup_angle_tol_deg=2.0,
+        spinup_energy_tol=0.15, spinup_max_s=1.5, n_images=4, image_interval_s=0.1)
+    return {p.name: p for p in (paper, small, tiny, micro)}
 
 
 PRESETS = _make_presets()
@@ -414,18 +422,18 @@ def _pour_and_cut(sets, seeds, preset: DrumPreset, device):
     from demwarp.model import ModelBuilder
     from demwarp.simulation import Simulation
 
-    sizes = preset.sizes
-    n_pour = pour_count(sizes)
     z50 = fill_level()
     b = ModelBuilder()
     for params, seed in zip(sets, seeds):
         rng = np.random.default_rng(seed)
-        d = sizes.sample(n_pour, rng)
+        sizes = C.particle_sizes(preset, params)
+        d = sizes.sample(pour_count(sizes), rng)
         x = loose_gas(d, rng)
         b.add_world(x, 0.5 * d, material=preset.material, law=C.contact_law(params),
                     wall_law=C.wall_law(params),
                     walls=drum_walls(0.0, margin=sizes.d_max), box=_sink_box())
-    sim = Simulation(b.finalize(), dt=preset.dt, device=device)
+    sim = Simulation(b.finalize(), dt=C.time_step_of(preset, sets[0]), device=device,
+                     limit_dt=True)
     rest = C.settle_until_rest(sim, preset.rest_energy(), preset.fill_max_s,
                                check_s=preset.check_s, min_time=preset.fill_min_s)
     at_rest, rest_time = rest.at_rest, rest.time_s
@@ -605,6 +613,10 @@ def run_drum_batch(parameter_sets, rpm=DEFAULT_RPM, preset="tiny", seeds=0, *, d
     sets = C.parameter_sets(parameter_sets)
     speeds = check_rpm(rpm)
     seed_values = C.seed_list(seeds, len(sets))
+    grouped = C.split_by_time_step(run_drum_batch, p, sets, seed_values, rpm=speeds,
+                                   device=device, progress=progress)
+    if grouped is not None:
+        return grouped
 
     beds, fill_info, t_fill, fill_sim = _pour_and_cut(sets, seed_values, p, device)
     if progress is not None:
@@ -618,8 +630,10 @@ def run_drum_batch(parameter_sets, rpm=DEFAULT_RPM, preset="tiny", seeds=0, *, d
         for v in speeds:
             b.add_world(x, r, material=p.material, law=C.contact_law(params),
                         wall_law=C.wall_law(params),
-                        walls=drum_walls(v, margin=p.sizes.d_max), box=_sink_box())
-    sim = Simulation(b.finalize(), dt=p.dt, device=device)
+                        walls=drum_walls(v, margin=2.0 * float(r.max())), box=_sink_box(),
+                        wall_overlap=0.25)  # a settled, loaded bed: its overlaps are real
+    sim = Simulation(b.finalize(), dt=C.time_step_of(p, sets[0]), device=device,
+                     limit_dt=True)
     cam = _Camera(sim, p)
     steady, steady_at, hist = _spin_up(sim, p)
     t_spin = sim.time
@@ -651,7 +665,7 @@ def run_drum_batch(parameter_sets, rpm=DEFAULT_RPM, preset="tiny", seeds=0, *, d
             status=status, base=base, units=MEASURE_UNITS,
             rpm=list(speeds), results=results, fill=fill_info[s_idx],
             fill_s=float(t_fill), spinup_run_s=float(t_spin), recording_s=float(t_rec),
-            dt_s=p.dt, batch_worlds=int(sim.model.n_worlds),
+            dt_s=sim.dt, batch_worlds=int(sim.model.n_worlds),
             batch_particles=int(sim.model.n_particles),
             drum={"diameter_m": DRUM_DIAMETER_M, "depth_m": DRUM_DEPTH_M,
                   "rotation": ROTATION, "crop": CROP, "chord": CHORD}))

@@ -45,6 +45,24 @@ the static bulk density (c, k) and with the flowing densities (c, k of the flowi
 form); d is the size distribution's volume-weighted mean diameter.  Fewer than three
 flowing orifices: no fit, NaN (JSON null) and ``beverloo_reason`` says why.
 
+How far each preset is from ``paper`` (``python benchmarks/presets.py --twin flow
+--orifice 12 18``, H100, 2026-12-13, seeds 0 and 1, e 0.5, mu_s 0.5, mu_r 0.1; mass flow
+rate in g/s, mean +- seed std):
+
+=======  =========  ==============  ==============  ===============  ===============
+preset   spheres    12 mm           18 mm           12 mm, CED 5e4   18 mm, CED 5e4
+=======  =========  ==============  ==============  ===============  ===============
+paper    129,637    10.30 +- 0.03   34.7 +- 0.2     6.97 +- 0.44     25.6 +- 0.3
+small    6,402      6.11 +- 0.36    22.2 +- 0.2     0 (no flow)      16.3 +- 0.1
+tiny     1,852      0 (no flow)     19.3 +- 0.3     0 (no flow)      1.6 +- 2.2
+=======  =========  ==============  ==============  ===============  ===============
+
+The coarse presets have particles 2.3-2.7 times larger for the same orifices, so an
+orifice is fewer particle diameters wide: their rates are lower and they clog earlier
+(12 mm is 4 diameters at ``tiny``).  Their use is trends and tests, not the paper's
+numbers; compare orifices at equal D/d across presets.  The comparison with LIGGGHTS on
+the same discharge is benchmarks/liggghts_twins.md.
+
 Python API: :func:`run_flow` (one parameter set, its orifices as worlds of one
 simulation), :func:`run_flow_batch` (parameter sets x orifices, all worlds of ONE
 simulation), :func:`cli` is ``demwarp twin flow``.
@@ -131,9 +149,10 @@ def get_preset(name) -> FlowPreset:
     return C.get_preset(PRESETS, name, "flow")
 
 
-def flow_count(preset: FlowPreset) -> int:
+def flow_count(preset: FlowPreset, sizes=None) -> int:
     """Spheres poured per orifice world: the nominal fill level at solid fraction 0.60."""
-    return C.fill_count(preset.fill_level, math.pi * TUBE_RADIUS**2, preset.sizes)
+    return C.fill_count(preset.fill_level, math.pi * TUBE_RADIUS**2,
+                        preset.sizes if sizes is None else sizes)
 
 
 def _orifices(preset: FlowPreset, orifices) -> np.ndarray:
@@ -180,14 +199,14 @@ def _has_bore(preset: FlowPreset) -> bool:
 def build_flow_model(parameter_sets, preset: FlowPreset, seeds, orifices_mm):
     """Worlds set-major: world ``i * len(orifices) + j`` is parameter set i over orifice j;
     the orifices of a set share its seeded fill.  Returns (model, fill mass per world)."""
-    n = flow_count(preset)
     b = ModelBuilder()
     masses = []
     t = preset.plate_thickness
     gap = 0.5 * preset.sizes.d_max  # bore top this far under the plate's top face
     slide = preset.opening == "slide"
     for params, seed in zip(parameter_sets, seeds):
-        x, r = C.tube_fill(n, preset.sizes, np.random.default_rng(seed),
+        sizes = C.particle_sizes(preset, params)
+        x, r = C.tube_fill(flow_count(preset, sizes), sizes, np.random.default_rng(seed),
                            tube_radius=TUBE_RADIUS)
         d_max = 2.0 * float(r.max())
         length = max(TUBE_HEIGHT, float((x[:, 2] + r).max()) + 2.0 * d_max)
@@ -231,13 +250,19 @@ def run_flow_batch(parameter_sets, preset="tiny", seeds=0, *, orifices=None, dev
     preset = get_preset(preset)
     sets = C.parameter_sets(parameter_sets)
     seeds = C.seed_list(seeds, len(sets))
+    grouped = C.split_by_time_step(run_flow_batch, preset, sets, seeds,
+                                   period=1.0 / preset.sample_hz, orifices=orifices,
+                                   device=device, progress=progress)
+    if grouped is not None:
+        return grouped
     orif = _orifices(preset, orifices)
     if preset.opening not in ("slide", "instant"):
         raise ValueError(f"opening must be 'slide' or 'instant', got {preset.opening!r}")
     no = orif.size
     t0 = time.perf_counter()
     model, fill_mass = build_flow_model(sets, preset, seeds, orif)
-    sim = Simulation(model, dt=preset.dt, device=device)
+    sim = Simulation(model, dt=C.time_step_of(preset, sets[0], 1.0 / preset.sample_hz),
+                     device=device, limit_dt=1.0 / preset.sample_hz)
     sample = _commensurate(preset, sim.dt)
     nw = model.n_worlds
     say = progress or (lambda msg: None)
@@ -377,7 +402,7 @@ def run_flow_batch(parameter_sets, preset="tiny", seeds=0, *, orifices=None, dev
         clf = measure.beverloo_classic(Dm, W, np.where(fl_f, rf_arr, 1.0), d_mean, fl_f)
         rec = C.make_record(
             "flow", preset, params, seed, simulated_s=float(end_step[list(ws)].max() * sim.dt),
-            wall_s=wall_s,
+            wall_s=wall_s, dt_s=float(sim.dt),
             device=sim.device, n_particles=int(model.world_start[i * no + 1] - model.world_start[i * no]),
             status="ok", base=base,
             units={"orifice_mm": "mm", "mass_flow_g_s": "g s-1", "bulk_density_kg_m3": "kg m-3",

@@ -28,6 +28,22 @@ left on the support), ``runoff_mass_g`` (removed), ``fill_mass_g``, ``fill_level
 (settled fill, mean surface height in the tube), ``bulk_density_kg_m3`` (fill mass over
 the settled fill volume).
 
+How far each preset's angle is from ``paper`` (``python benchmarks/presets.py --twin
+heap``, H100, 2026-12-13, seeds 0 and 1, e 0.5, mu_s 0.5; mean +- seed std in deg):
+
+=======  =========  ===============  ===============  =========================
+preset   spheres    mu_r 0.1         mu_r 0.4         mu_r 0.1, CED 5e4 J/m^3
+=======  =========  ===============  ===============  =========================
+paper    24,515     27.7 +- 0.4      38.9 +- 0.1      48.1 +- 0.4
+small    3,547      29.4 (+1.8)      43.4 (+4.5)      49.0 (+0.9)
+tiny     788        31.6 (+3.9)      45.5 (+6.6)      50.9 (+2.8)
+micro    266        35.4 (+7.7)      48.5 (+9.6)      56.6 (+8.5)
+=======  =========  ===============  ===============  =========================
+
+Coarser presets give steeper heaps (fewer particles across the 40 mm base, a heap only a
+few particles high); the trends with mu_r and CED keep their sign and order.  The
+comparison with LIGGGHTS on the same heap is benchmarks/liggghts_twins.md.
+
 Python API: :func:`run_heap` (one parameter set) returns the record;
 :func:`run_heap_batch` runs many parameter sets (and seeds) as worlds of one simulation;
 :func:`cli` is ``demwarp twin heap``.
@@ -109,9 +125,11 @@ def get_preset(name) -> HeapPreset:
     return C.get_preset(PRESETS, name, "heap")
 
 
-def heap_count(preset: HeapPreset) -> int:
-    """Spheres poured: the nominal fill level at solid fraction 0.60."""
-    return C.fill_count(preset.fill_level, math.pi * TUBE_RADIUS**2, preset.sizes)
+def heap_count(preset: HeapPreset, sizes=None) -> int:
+    """Spheres poured: the nominal fill level at solid fraction 0.60 (of the preset's
+    size distribution, or ``sizes``)."""
+    return C.fill_count(preset.fill_level, math.pi * TUBE_RADIUS**2,
+                        preset.sizes if sizes is None else sizes)
 
 
 def _lift_speed(preset: HeapPreset, lift_speed) -> float:
@@ -124,11 +142,11 @@ def _lift_speed(preset: HeapPreset, lift_speed) -> float:
 def build_heap_model(parameter_sets, preset: HeapPreset, seeds):
     """One world per (parameter set, seed): the loose fill inside the tube on the
     support.  Returns (model, fill mass per world [kg])."""
-    n = heap_count(preset)
     b = ModelBuilder()
     masses = []
     for params, seed in zip(parameter_sets, seeds):
-        x, r = C.tube_fill(n, preset.sizes, np.random.default_rng(seed),
+        sizes = C.particle_sizes(preset, params)
+        x, r = C.tube_fill(heap_count(preset, sizes), sizes, np.random.default_rng(seed),
                            tube_radius=TUBE_RADIUS)
         d_max = 2.0 * float(r.max())
         top = float((x[:, 2] + r).max())
@@ -163,6 +181,11 @@ def run_heap_batch(parameter_sets, preset="tiny", seeds=0, *, device=None,
     preset = get_preset(preset)
     sets = C.parameter_sets(parameter_sets)
     seeds = C.seed_list(seeds, len(sets))
+    grouped = C.split_by_time_step(run_heap_batch, preset, sets, seeds, device=device,
+                                   lift_speed=lift_speed, fill_level=fill_level,
+                                   progress=progress)
+    if grouped is not None:
+        return grouped
     changes = {}
     if lift_speed is not None:
         changes["lift_speed"] = _lift_speed(preset, lift_speed)
@@ -175,7 +198,7 @@ def run_heap_batch(parameter_sets, preset="tiny", seeds=0, *, device=None,
         preset = preset.with_(**changes)
     t0 = time.perf_counter()
     model, fill_mass = build_heap_model(sets, preset, seeds)
-    sim = Simulation(model, dt=preset.dt, device=device)
+    sim = Simulation(model, dt=C.time_step_of(preset, sets[0]), device=device, limit_dt=True)
     nw = model.n_worlds
     thr = preset.rest_energy()
     say = progress or (lambda msg: None)
@@ -275,7 +298,7 @@ def run_heap_batch(parameter_sets, preset="tiny", seeds=0, *, device=None,
         rec = C.make_record(
             "heap", preset, sets[w], seeds[w], simulated_s=t_end[w], wall_s=wall_s,
             device=sim.device, n_particles=int(model.world_start[w + 1] - model.world_start[w]),
-            status=status, base=base,
+            status=status, base=base, dt_s=float(sim.dt),
             units={"angle_of_repose_deg": "deg", "angle_of_repose_std_deg": "deg",
                    "angle_of_repose_views_deg": "deg", "view_angles_deg": "deg",
                    "heap_height_mm": "mm", "heap_mass_g": "g", "runoff_mass_g": "g",

@@ -1,0 +1,1108 @@
+"""From measured data to a better model: calibrate, show the misfit, name its cause,
+extend the model and measure the gain (../shared/spec/discrepancy.md).
+
+Pipeline (every simulation is a world of a batched twin run; results are cached in the
+output folder, so an interrupted run repeats nothing that had finished):
+
+1. **Calibrate the base model** (:func:`calibrate`): a space-filling design (scrambled
+   Sobol, plus the centre) over the free base parameters is simulated as one batch; a
+   quadratic response surface per observation is fitted to it; chi^2 =
+   sum ((sim - meas) / sigma)^2 is minimised on the surface (several starts, bounds
+   kept); a second, local design around that minimum refines the surface and the
+   minimum; the optimum is then CONFIRMED by direct simulation with ``n_rep`` seeds.
+   sigma^2 = (measurement uncertainty)^2 + (seed-to-seed standard deviation of the
+   simulation, estimated from those repeats and pooled per measure)^2 / n_rep.
+   Parameter uncertainties come from the linearised covariance (J^T W J)^-1 with J the
+   surface's gradient, scaled by max(1, chi^2/dof); parameters whose estimates
+   correlate beyond 0.8 are named as trading off.
+2. **Show what it gets wrong** (:func:`residual_table`): residuals in units of sigma per
+   observation; chi^2 per degree of freedom and its p-value; per (instrument, measure,
+   series) a weighted linear trend of the residuals along the operating condition, its
+   t statistic and p-value (a trend is the signature of missing physics).
+3. **Name the cause** (:func:`rank_candidates`): every candidate of :data:`CANDIDATES`
+   (a contact-law or size-distribution extension whose null value is the base model) is
+   switched on at its probe value at the calibrated point and simulated (same seeds as
+   the confirmation, so seed noise partly cancels); its sensitivity s = d sim / d theta.
+   Evidence, in whitened units: the share of the residual left after projecting out the
+   base parameters' directions that s explains; the linear refit of the extended model,
+   its Delta chi^2, Delta AIC and Delta BIC; and the leave-one-condition-out prediction
+   error (each operating condition left out in turn and predicted by a refit on the
+   rest; with a single condition, each observation).  The candidates are ranked by
+   Delta BIC; the best is chosen only when the base
+   misfit is significant (p < ``alpha``), its Delta BIC is below -6 (strong evidence)
+   and it lowers the leave-one-out error; otherwise "no extension warranted".  Others
+   within 2 of its Delta BIC are named as indistinguishable by these data.
+4. **Extend and measure the gain** (:func:`diagnose`): the chosen extension and the base
+   parameters are refitted (surface plus the candidate's linear term, then corrected
+   once from a confirming simulation), confirmed by direct simulation, saved as a model
+   configuration, and compared with the base model: chi^2/dof, error per measure, and the
+   error on held-out conditions that took no part in any fit (by default the highest
+   condition of each instrument with three or more).
+
+Public API: :data:`CANDIDATES`, :class:`TwinForward`, :func:`calibrate`,
+:func:`residual_table`, :func:`rank_candidates`, :func:`diagnose`,
+:func:`series_consistency`, :func:`series_discrepancy`, :func:`write_report`; for tests and demonstrations,
+:func:`synthetic_measured` ("measured" data made by a twin with a hidden extension
+switched on, plus stated noise) and :func:`heap_template`.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from scipy import optimize, stats
+
+from .measured import MEASURES, Measured
+
+BASE_BOUNDS = {"restitution": (0.1, 0.9), "mu_s": (0.05, 1.0), "mu_r": (0.0, 0.5),
+               "ced": (0.0, 1.0e5)}
+DEFAULT_FIXED = {"restitution": 0.5, "mu_s": 0.5, "mu_r": 0.1, "ced": 0.0}
+
+
+@dataclass(frozen=True)
+class Candidate:
+    """A model extension: ``parameter`` of the twins (null value ``null``, the base
+    model), the ``probe`` value its sensitivity is measured at, ``bounds``, and whether it
+    may only move one way from the null value (``one_sided``)."""
+
+    name: str
+    parameter: str
+    null: float
+    probe: float
+    bounds: tuple
+    one_sided: bool
+    mechanism: str
+
+
+CANDIDATES = (
+    Candidate("wall friction", "wall_friction", 1.0, 0.5, (0.05, 2.0), False,
+              "particle-wall mu_s and mu_r as a multiple of the particle-particle ones"),
+    Candidate("EPSD rolling damping", "rolling_damping", 0.0, 0.5, (0.0, 1.0), True,
+              "viscous rolling resistance (EPSD dashpot, Ai et al. 2011) on top of CDT"),
+    Candidate("wall cohesion", "wall_ced", 0.0, 2.0e4, (0.0, 1.0e5), True,
+              "SJKR cohesion between particles and walls [J/m^3]"),
+    Candidate("cohesion range", "cohesion_range", 0.0, 0.05, (0.0, 0.3), True,
+              "cohesion across a gap up to this fraction of R* (bridging); needs ced > 0"),
+    Candidate("size distribution width", "psd_width", 1.0, 1.4, (0.3, 2.0), False,
+              "spread of the size distribution in log-diameter (times the base one)"),
+    Candidate("velocity-dependent restitution", "restitution_slope", 0.0, 1.0, (0.0, 5.0),
+              True, "e(v) = e / (1 + s |v_n|) [s/m]"),
+    Candidate("air drag", "air_drag", 0.0, 20.0, (0.0, 200.0), True,
+              "interstitial air drag, as a multiple of still air's (1 = real air)"),
+)
+
+
+# ------------------------------------------------------------------------ forward model
+def _key(obj) -> str:
+    return hashlib.sha1(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()
+
+
+class TwinForward:
+    """Simulated values of the observations of ``measured``: a call with parameter sets
+    and seeds runs, per instrument, every (set, seed) as a world of ONE batched twin
+    simulation, and returns an array (n_sets, n_seeds, n_obs).
+
+    ``preset``: a preset name for every instrument or a mapping instrument -> preset
+    (name or object); ``fixed``: parameter values for the parameters not given in a set
+    (the base parameters not being fitted); the material facts of ``measured``
+    (``density_kg_m3``, a size distribution's shape) are applied to each preset
+    (:func:`apply_material`).  With ``cache`` (a folder) every finished batch is appended
+    to ``cache/simulations.jsonl`` and reused on a rerun."""
+
+    def __init__(self, measured: Measured, preset="micro", *, fixed=None, device=None,
+                 cache=None, progress=None):
+        import importlib
+
+        self.measured = measured
+        self.device = device
+        self.fixed = dict(DEFAULT_FIXED if fixed is None else fixed)
+        self.modules, self.presets = {}, {}
+        for inst in sorted(set(measured.instrument.tolist())):
+            mod = importlib.import_module(f"twins.{inst}")
+            name = preset.get(inst, "micro") if isinstance(preset, dict) else preset
+            self.modules[inst] = mod
+            self.presets[inst] = apply_material(mod.get_preset(name), measured.material)
+        self.cache_path = None if cache is None else Path(cache) / "simulations.jsonl"
+        self._cache = {}
+        if self.cache_path is not None and self.cache_path.exists():
+            for line in self.cache_path.read_text().splitlines():
+                try:
+                    row = json.loads(line)
+                except json.JSONDecodeError:
+                    continue  # a line cut by an interruption
+                self._cache[row["key"]] = row
+        self.progress = progress
+        self.n_simulated = 0
+        self.wall_s = 0.0
+
+    def parameters(self, s: dict) -> dict:
+        p = dict(self.fixed)
+        p.update(s)
+        return p
+
+    def _run_instrument(self, inst: str, todo: list):
+        mod, preset = self.modules[inst], self.presets[inst]
+        conds = self.measured.condition_values(inst)
+        sets = [p for p, _ in todo]
+        seeds = [sd for _, sd in todo]
+        t0 = time.perf_counter()
+        if inst == "drum":
+            recs = mod.run_drum_batch(sets, rpm=conds, preset=preset, seeds=seeds,
+                                      device=self.device)
+            vals = [{m: [res.get(m) for res in r["results"]] for m in ("dynamic_angle_deg",
+                                                                      "cohesive_index")}
+                    for r in recs]
+        elif inst == "flow":
+            recs = mod.run_flow_batch(sets, preset=preset, seeds=seeds, orifices=conds,
+                                      device=self.device)
+            vals = [{"mass_flow_g_s": list(r["mass_flow_g_s"])} for r in recs]
+        else:  # one batch per lift speed (mm/s; none given: the preset's)
+            by_speed = [mod.run_heap_batch(sets, preset=preset, seeds=seeds,
+                                           device=self.device,
+                                           lift_speed=None if v is None else v * 1e-3)
+                        for v in self._heap_speeds(inst)]
+            recs = by_speed[0]
+            vals = [{m: [b[i].get(m) for b in by_speed] for m in
+                     ("angle_of_repose_deg", "heap_height_mm", "heap_mass_g",
+                      "bulk_density_kg_m3")}
+                    for i in range(len(sets))]
+        self.wall_s += time.perf_counter() - t0
+        self.n_simulated += len(todo)
+        rows = []
+        for (p, sd), v, r in zip(todo, vals, recs):
+            clean = {m: [float("nan") if x is None else float(x) for x in xs]
+                     for m, xs in v.items()}
+            rows.append({"key": self._pair_key(inst, p, sd), "values": clean,
+                         "conditions": conds, "status": r.get("status", "ok")})
+        return rows
+
+    def _heap_speeds(self, inst):
+        """Lift speeds [mm/s] of the heap's observations, None (the preset's) last where
+        some give none."""
+        m = self.measured
+        speeds = list(m.condition_values(inst))
+        if np.any(~np.isfinite(m.condition_value[m.instrument == inst])):
+            speeds.append(None)
+        return speeds
+
+    def _pair_key(self, inst, params, seed):
+        return _key([inst, self.presets[inst], params, int(seed),
+                     self.measured.condition_values(inst)])
+
+    def __call__(self, sets, seeds) -> np.ndarray:
+        sets = [self.parameters(s) for s in sets]
+        seeds = [int(s) for s in seeds]
+        m = self.measured
+        out = np.full((len(sets), len(seeds), len(m)), np.nan)
+        for inst in self.modules:
+            todo, seen = [], set()
+            for p in sets:
+                for sd in seeds:
+                    k = self._pair_key(inst, p, sd)
+                    if k not in self._cache and k not in seen:
+                        todo.append((p, sd))
+                        seen.add(k)
+            if todo:
+                if self.progress:
+                    self.progress(f"simulating {len(todo)} {inst} worlds x "
+                                  f"{max(1, len(m.condition_values(inst)))} conditions")
+                rows = self._run_instrument(inst, todo)
+                for row in rows:
+                    self._cache[row["key"]] = row
+                if self.cache_path is not None:
+                    self.cache_path.parent.mkdir(parents=True, exist_ok=True)
+                    with open(self.cache_path, "a") as fh:
+                        for row in rows:
+                            fh.write(json.dumps(row) + "\n")
+            conds = m.condition_values(inst)
+            for i, p in enumerate(sets):
+                for j, sd in enumerate(seeds):
+                    row = self._cache[self._pair_key(inst, p, sd)]
+                    for o in np.flatnonzero(m.instrument == inst):
+                        vals = row["values"][m.measure[o]]
+                        cv = float(m.condition_value[o])
+                        c = conds.index(cv) if math.isfinite(cv) else len(conds) \
+                            if inst == "heap" and len(vals) > len(conds) else 0
+                        out[i, j, o] = vals[c]
+        return out
+
+
+def apply_material(preset, material: dict):
+    """The preset with the known material facts: ``density_kg_m3``; and a measured size
+    distribution's shape (classes ``psd_um``/``psd_fractions``, or the diameters
+    ``psd_diameters_m`` of a size file binned into 8 classes of equal log-width),
+    coarse-grained: its diameters scaled so that its D[4,3] is the preset's (the preset's
+    particle size is kept; only the width and shape are the material's), classes below
+    half that D[4,3] dropped (a few per cent of the MCC particles by number, well under
+    1 % by volume)."""
+    from demwarp.materials import SizeDistribution
+
+    changes = {}
+    if "density_kg_m3" in material:
+        changes["density"] = float(material["density_kg_m3"])
+    d = material.get("psd_diameters_m")
+    target = preset.sizes.volume_weighted_mean()
+    if "psd_um" in material:
+        cls = SizeDistribution(tuple(np.asarray(material["psd_um"]) * 1e-6),
+                               tuple(material["psd_fractions"]))
+        k = target / cls.volume_weighted_mean()
+        changes["sizes"] = SizeDistribution(tuple(np.asarray(cls.diameters) * k),
+                                            cls.fractions)
+    if "sizes" in changes:  # fines below half the D[4,3] would set the time step alone
+        sz = changes["sizes"]
+        keep = np.asarray(sz.diameters) >= 0.5 * target
+        sz = SizeDistribution(tuple(np.asarray(sz.diameters)[keep]),
+                              tuple(np.asarray(sz.fractions)[keep]))
+        changes["sizes"] = SizeDistribution(
+            tuple(np.asarray(sz.diameters) * target / sz.volume_weighted_mean()), sz.fractions)
+    elif d is not None and len(d) > 1:
+        d = np.asarray(d, float)
+        d43 = float((d**4).sum() / (d**3).sum())
+        scaled = d * target / d43
+        lo, hi = np.quantile(scaled, [0.02, 0.98])
+        edges = np.geomspace(lo, hi, 9)
+        idx = np.clip(np.searchsorted(edges, scaled) - 1, 0, 7)
+        counts = np.bincount(idx, minlength=8).astype(float)
+        mids = np.sqrt(edges[:-1] * edges[1:])
+        keep = counts > 0
+        changes["sizes"] = SizeDistribution(tuple(mids[keep]), tuple(counts[keep]))
+    if not changes:
+        return preset
+    changes["name"] = preset.name
+    return preset.with_(**changes)
+
+
+# ------------------------------------------------------------------------ surfaces
+def _quad_features(u: np.ndarray) -> np.ndarray:
+    """1, u_i, u_i u_j (i <= j) of points u (n x p) in [0, 1]^p."""
+    u = np.atleast_2d(u)
+    cols = [np.ones(len(u))]
+    p = u.shape[1]
+    cols += [u[:, i] for i in range(p)]
+    cols += [u[:, i] * u[:, j] for i in range(p) for j in range(i, p)]
+    return np.column_stack(cols)
+
+
+@dataclass
+class Surface:
+    """Quadratic response surface per observation over the free parameters (scaled to
+    [0, 1] by their bounds); ``rms`` its residual per observation."""
+
+    names: list
+    lo: np.ndarray
+    hi: np.ndarray
+    coef: np.ndarray  # (n_features, n_obs)
+    rms: np.ndarray
+    dof: int = 0      # degrees of freedom of ``rms``
+
+    def scale(self, theta):
+        return (np.atleast_2d(theta) - self.lo) / (self.hi - self.lo)
+
+    def __call__(self, theta) -> np.ndarray:
+        return _quad_features(self.scale(theta)) @ self.coef
+
+    def jacobian(self, theta, h=1e-4) -> np.ndarray:
+        """d surface / d theta (n_obs x p), physical units."""
+        theta = np.asarray(theta, float)
+        cols = []
+        for k in range(len(theta)):
+            step = h * (self.hi[k] - self.lo[k])
+            a, b = theta.copy(), theta.copy()
+            a[k] += step
+            b[k] -= step
+            cols.append((self(a)[0] - self(b)[0]) / (2 * step))
+        return np.column_stack(cols)
+
+
+def fit_surface(names, lo, hi, X, Y) -> Surface:
+    """Least-squares quadratic surface of Y (n x n_obs) over X (n x p); NaN values are
+    left out observation by observation."""
+    u = (X - lo) / (hi - lo)
+    F = _quad_features(u)
+    coef = np.zeros((F.shape[1], Y.shape[1]))
+    rms = np.zeros(Y.shape[1])
+    for o in range(Y.shape[1]):
+        ok = np.isfinite(Y[:, o])
+        if ok.sum() < F.shape[1]:
+            raise ValueError(f"observation {o}: only {int(ok.sum())} finite design values "
+                             f"for {F.shape[1]} surface terms")
+        c, *_ = np.linalg.lstsq(F[ok], Y[ok, o], rcond=None)
+        coef[:, o] = c
+        dof = max(int(ok.sum()) - F.shape[1], 1)
+        rms[o] = math.sqrt(float(((F[ok] @ c - Y[ok, o]) ** 2).sum()) / dof)
+    return Surface(list(names), np.asarray(lo, float), np.asarray(hi, float), coef, rms,
+                   max(len(X) - F.shape[1], 0))
+
+
+# ------------------------------------------------------------------------ calibration
+@dataclass
+class Calibration:
+    """A confirmed fit.  ``params``: every parameter (free and fixed) of the optimum;
+    ``free``, ``estimate``, ``stderr``, ``correlation``: the fitted ones; ``sim`` (mean
+    over seeds) and ``sim_std`` (pooled seed-to-seed std per observation) of the
+    confirming simulations; ``sigma`` the combined uncertainty; ``use``: observations
+    that took part; ``chi2``, ``dof``, ``p_value``; ``tradeoffs``: named pairs;
+    ``determined``: per free parameter, "well" or "poorly"."""
+
+    params: dict
+    free: list
+    estimate: np.ndarray
+    stderr: np.ndarray
+    correlation: np.ndarray
+    sim: np.ndarray
+    sim_std: np.ndarray
+    sigma: np.ndarray
+    use: np.ndarray
+    chi2: float
+    dof: int
+    p_value: float
+    tradeoffs: list = field(default_factory=list)
+    determined: dict = field(default_factory=dict)
+    surface: Surface | None = None
+    jacobian: np.ndarray | None = None
+    design: tuple | None = None
+
+    @property
+    def chi2_per_dof(self) -> float:
+        return self.chi2 / max(self.dof, 1)
+
+    def residuals(self, measured: Measured) -> np.ndarray:
+        return (measured.value - self.sim) / self.sigma
+
+
+def pooled_sim_std(measured: Measured, Y: np.ndarray, surface: Surface | None = None
+                   ) -> np.ndarray:
+    """Seed-to-seed standard deviation per observation, pooled over the conditions of
+    each (instrument, measure): Y is (n_seeds, n_obs) of repeats at one parameter set.
+    With ``surface``, its residual variance (all design points share one seed, so what
+    the quadratic cannot follow is the seed-to-seed scatter plus any lack of fit) is
+    pooled in, weighted by its degrees of freedom."""
+    n = Y.shape[0]
+    var = np.nanvar(Y, axis=0, ddof=1) if n > 1 else np.zeros(Y.shape[1])
+    out = np.zeros(Y.shape[1])
+    for inst, meas in measured.groups():
+        g = (measured.instrument == inst) & (measured.measure == meas)
+        dof_r = (n - 1) * int(g.sum())
+        num = dof_r * float(np.nanmean(var[g])) if dof_r else 0.0
+        den = dof_r
+        if surface is not None and surface.dof > 0:
+            num += surface.dof * float(np.mean(surface.rms[g] ** 2))
+            den += surface.dof
+        out[g] = math.sqrt(num / den) if den else 0.0
+    return out
+
+
+def _chi2(r):
+    return float(np.sum(r * r))
+
+
+def _confirm(measured, forward, params, use, free, n_rep, surface=None):
+    Y = forward([params], list(range(n_rep)))[0]
+    sim = np.nanmean(Y, axis=0)
+    sim_std = np.nan_to_num(pooled_sim_std(measured, Y, surface))
+    sigma = np.sqrt(measured.uncertainty**2 + sim_std**2 / n_rep)
+    r = np.where(np.isfinite(sim), (measured.value - sim) / sigma, 10.0)
+    chi2 = _chi2(r[use])
+    n_free = len(free)
+    dof = max(int(use.sum()) - n_free, 1)
+    J = None
+    stderr = np.full(n_free, np.nan)
+    corr = np.full((n_free, n_free), np.nan)
+    if surface is not None and n_free:
+        theta = np.array([params[k] for k in surface.names])
+        J = np.nan_to_num(surface.jacobian(theta))
+        Jw = J[use] / sigma[use, None]
+        cov = np.linalg.pinv(Jw.T @ Jw) * max(1.0, chi2 / dof)
+        stderr = np.sqrt(np.clip(np.diag(cov), 0, None))
+        with np.errstate(invalid="ignore", divide="ignore"):
+            corr = cov / np.outer(stderr, stderr)
+    return Y, sim, sim_std, sigma, chi2, dof, J, stderr, corr
+
+
+def _assess(cal: Calibration, bounds: dict) -> None:
+    names = cal.free
+    for a in range(len(names)):
+        lo, hi = bounds[names[a]]
+        se = cal.stderr[a]
+        cal.determined[names[a]] = "well" if np.isfinite(se) and 2 * se < 0.25 * (hi - lo) \
+            else "poorly"
+        for b in range(a + 1, len(names)):
+            c = cal.correlation[a, b]
+            if np.isfinite(c) and abs(c) > 0.8:
+                cal.tradeoffs.append({"a": names[a], "b": names[b], "correlation": float(c),
+                                      "note": f"{names[a]} and {names[b]} trade off "
+                                              f"(correlation {c:+.2f}): the data fix a "
+                                              "combination of them better than either"})
+
+
+def design_points(bounds: dict, n: int, seed: int = 0) -> np.ndarray:
+    """Scrambled Sobol points over ``bounds`` plus the centre (first row)."""
+    from scipy.stats import qmc
+
+    lo = np.array([b[0] for b in bounds.values()])
+    hi = np.array([b[1] for b in bounds.values()])
+    with np.errstate(all="ignore"):
+        import warnings
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            u = qmc.Sobol(len(bounds), scramble=True, seed=seed).random(n - 1)
+    return np.vstack([(lo + hi) / 2, lo + u * (hi - lo)])
+
+
+def _minimise(fun, lo, hi, starts):
+    best = None
+    for x0 in starts:
+        res = optimize.minimize(fun, x0, method="L-BFGS-B", bounds=list(zip(lo, hi)))
+        if best is None or res.fun < best.fun:
+            best = res
+    return best.x
+
+
+def calibrate(measured: Measured, forward: TwinForward, free=("restitution", "mu_s", "mu_r",
+              "ced"), bounds=None, *, use=None, n_design=None, n_rep=3, seed=0,
+              refine=True, progress=None) -> Calibration:
+    """Base-model calibration (step 1 of the module doc).  ``use``: boolean mask of the
+    observations that take part (default all); ``n_design``: design size (default
+    3 x the quadratic surface's terms); ``refine``: a second, local design (the terms + 3
+    points, a quarter of each range either side of the first minimum) and a surface
+    over the points inside that box before the confirmation."""
+    free = list(free)
+    b = {}
+    for k in free:
+        if k not in (bounds or {}) and k not in BASE_BOUNDS:
+            raise ValueError(f"free parameter {k!r} needs bounds (base parameters: "
+                             f"{', '.join(BASE_BOUNDS)})")
+        b[k] = tuple(map(float, (bounds or {}).get(k, BASE_BOUNDS.get(k))))
+    for k, (lo, hi) in b.items():
+        if not hi > lo:
+            raise ValueError(f"bounds of {k} must have lo < hi, got {(lo, hi)}")
+    use = np.ones(len(measured), bool) if use is None else np.asarray(use, bool)
+    n_terms = 1 + len(free) + len(free) * (len(free) + 1) // 2
+    n_design = 3 * n_terms if n_design is None else int(n_design)
+    X = design_points(b, n_design, seed)
+    if progress:
+        progress(f"calibration design: {n_design} points over {', '.join(free)}")
+    Y = forward([dict(zip(free, map(float, x))) for x in X], [0])[:, 0, :]
+    lo = np.array([v[0] for v in b.values()])
+    hi = np.array([v[1] for v in b.values()])
+    surf = fit_surface(free, lo, hi, X, Y)
+    sig = np.sqrt(measured.uncertainty**2 + surf.rms**2)
+
+    def chi2(theta):
+        return _chi2(((measured.value - surf(theta)[0]) / sig)[use])
+
+    order = np.argsort([_chi2(((measured.value - y) / sig)[use]) if np.all(np.isfinite(y[use]))
+                        else np.inf for y in Y])
+    theta = _minimise(chi2, lo, hi, [X[i] for i in order[:4]])
+    if refine:  # a second, local design: the surface over the whole range may not follow
+        llo = np.maximum(lo, theta - 0.25 * (hi - lo))  # the response near the minimum
+        lhi = np.minimum(hi, theta + 0.25 * (hi - lo))
+        Xl = design_points(dict(zip(free, zip(llo, lhi))), n_terms + 3, seed + 7)
+        if progress:
+            progress(f"local design: {len(Xl)} points around the first minimum")
+        Yl = forward([dict(zip(free, map(float, x))) for x in Xl], [0])[:, 0, :]
+        inside = np.all((X >= llo - 1e-12) & (X <= lhi + 1e-12), axis=1)
+        X, Y = np.vstack([X[inside], Xl]), np.vstack([Y[inside], Yl])
+        surf = fit_surface(free, llo, lhi, X, Y)
+        sig = np.sqrt(measured.uncertainty**2 + surf.rms**2)
+        theta = _minimise(chi2, llo, lhi, [theta, (llo + lhi) / 2])
+    params = forward.parameters(dict(zip(free, map(float, theta))))
+    Yc, sim, sim_std, sigma, c2, dof, J, se, corr = _confirm(
+        measured, forward, params, use, free, n_rep, surf)
+    cal = Calibration(params, free, np.asarray(theta), se, corr, sim, sim_std, sigma, use,
+                      c2, dof, float(stats.chi2.sf(c2, dof)), surface=surf, jacobian=J,
+                      design=(X, Y))
+    _assess(cal, b)
+    return cal
+
+
+# ------------------------------------------------------------------------ residuals
+def residual_table(measured: Measured, cal: Calibration) -> list[dict]:
+    """Per observation: label, measured, simulated, sigma, residual (in sigma), used."""
+    r = cal.residuals(measured)
+    return [{"observation": lab, "measured": float(measured.value[i]),
+             "simulated": float(cal.sim[i]), "sigma": float(cal.sigma[i]),
+             "residual_sigma": float(r[i]), "used": bool(cal.use[i])}
+            for i, lab in enumerate(measured.labels())]
+
+
+def structure_tests(measured: Measured, r: np.ndarray, use: np.ndarray) -> list[dict]:
+    """Trend of the residuals ``r`` along the operating condition per (instrument,
+    measure, series) with 3 or more used conditions: slope per unit condition, its t and
+    two-sided p (t distribution, n - 2 dof), and the mean residual."""
+    out = []
+    for inst, meas in measured.groups():
+        for ser in measured.series_names():
+            g = (measured.instrument == inst) & (measured.measure == meas) & \
+                (measured.series == ser) & use & np.isfinite(measured.condition_value)
+            if g.sum() < 3:
+                continue
+            c, y = measured.condition_value[g], r[g]
+            A = np.column_stack([np.ones_like(c), c - c.mean()])
+            coef, *_ = np.linalg.lstsq(A, y, rcond=None)
+            res = y - A @ coef
+            n = len(y)
+            s2 = float(res @ res) / max(n - 2, 1)
+            se = math.sqrt(s2 / float(((c - c.mean()) ** 2).sum())) if s2 > 0 else 0.0
+            t = coef[1] / se if se > 0 else (math.inf if coef[1] else 0.0)
+            p = float(2 * stats.t.sf(abs(t), max(n - 2, 1))) if np.isfinite(t) else 0.0
+            out.append({"instrument": inst, "measure": meas, "series": ser,
+                        "condition": str(measured.condition[g][0]), "n": int(n),
+                        "slope_sigma_per_unit": float(coef[1]), "t": float(t), "p_value": p,
+                        "mean_residual_sigma": float(y.mean()),
+                        "trend": bool(p < 0.05)})
+    return out
+
+
+# ------------------------------------------------------------------------ candidates
+def candidate_sensitivities(measured, forward, cal: Calibration, candidates=CANDIDATES,
+                            n_probe=1, progress=None) -> np.ndarray:
+    """d sim / d theta of each candidate at the calibrated point (n_cand x n_obs), from
+    one batch of probe simulations with the confirmation's first ``n_probe`` seeds."""
+    sets = [dict(cal.params, **{c.parameter: c.probe}) for c in candidates]
+    if progress:
+        progress(f"probing {len(sets)} candidate extensions")
+    Y = forward(sets, list(range(n_probe)))
+    base = forward([cal.params], list(range(n_probe)))[0]
+    return np.array([np.nanmean(Y[k] - base, axis=0) / (c.probe - c.null)
+                     for k, c in enumerate(candidates)])
+
+
+def _lsq(A, y):
+    coef, *_ = np.linalg.lstsq(A, y, rcond=None)
+    return coef
+
+
+def _loco(measured, use, Jw, rw, extra=None):
+    """Leave-one-condition-out RMS prediction error (whitened) of the linear model
+    rw ~ Jw d (+ extra a): each (instrument, condition value) left out in turn."""
+    A = Jw if extra is None else np.column_stack([Jw, extra])
+    keys = [(measured.instrument[i], measured.condition_value[i]) for i in range(len(measured))]
+    groups = sorted(set(k for k, u in zip(keys, use) if u), key=str)
+    if len(groups) < 2:  # one condition only: leave one observation out instead
+        keys = list(range(len(measured)))
+        groups = [i for i in keys if use[i]]
+    errs = []
+    idx = np.flatnonzero(use)
+    for g in groups:
+        out_ = np.array([keys[i] == g for i in idx])
+        if out_.all() or (~out_).sum() < A.shape[1]:
+            continue
+        coef = _lsq(A[~out_], rw[~out_])
+        errs.append(rw[out_] - A[out_] @ coef)
+    if not errs:
+        return float("nan")
+    e = np.concatenate(errs)
+    return float(np.sqrt(np.mean(e * e)))
+
+
+def rank_candidates(measured: Measured, cal: Calibration, S: np.ndarray,
+                    candidates=CANDIDATES, alpha=0.01) -> tuple[list[dict], dict | None]:
+    """Evidence per candidate (module doc, step 3) and the chosen one (or None)."""
+    use = cal.use
+    sig = cal.sigma[use]
+    rw = ((measured.value - cal.sim) / cal.sigma)[use]
+    n = int(use.sum())
+    Jw = cal.jacobian[use] / sig[:, None] if cal.jacobian is not None else np.zeros((n, 0))
+    # scale columns for a well-conditioned projection
+    Jn = Jw / np.maximum(np.linalg.norm(Jw, axis=0), 1e-300) if Jw.size else Jw
+    Q = np.linalg.qr(Jn)[0] if Jn.size else np.zeros((n, 0))
+    proj = lambda v: v - Q @ (Q.T @ v)  # noqa: E731
+    r_perp = proj(rw)
+    chi2 = _chi2(rw)
+    loco_base = _loco(measured, use, Jw, rw)
+    rows = []
+    for k, c in enumerate(candidates):
+        s = S[k][use] / sig
+        s_perp = proj(np.nan_to_num(s))
+        ss, sr = float(s_perp @ s_perp), float(s_perp @ r_perp)
+        if ss <= 0:
+            a = 0.0
+        else:
+            a = sr / ss
+        theta = c.null + a
+        lo, hi = c.bounds
+        theta_c = min(max(theta, lo), hi)
+        a = theta_c - c.null
+        d_chi2 = 2 * a * sr - a * a * ss
+        share = sr * sr / (ss * float(r_perp @ r_perp)) if ss > 0 and r_perp @ r_perp > 0 \
+            else 0.0
+        if c.one_sided and sr < 0:
+            share = 0.0
+        dof = max(n - Jw.shape[1] - 1, 1)
+        se = math.sqrt(max(1.0, (chi2 - d_chi2) / dof) / ss) if ss > 0 else float("inf")
+        loco = _loco(measured, use, Jw, rw, extra=np.nan_to_num(s))
+        rows.append({"name": c.name, "parameter": c.parameter, "value": float(theta_c),
+                     "stderr": float(se), "null": c.null, "mechanism": c.mechanism,
+                     "explained_share": float(share), "delta_chi2": float(-d_chi2),
+                     "delta_aic": float(2 - d_chi2), "delta_bic": float(math.log(n) - d_chi2),
+                     "loco_error": loco, "loco_error_base": loco_base,
+                     "evidence": ""})
+    rows.sort(key=lambda r: (r["delta_bic"], r["loco_error"]))
+    p_base = float(stats.chi2.sf(chi2, max(cal.dof, 1)))
+    for i, r in enumerate(rows):
+        r["rank"] = i + 1
+        r["evidence"] = (f"explains {100 * r['explained_share']:.0f}% of the residual the base "
+                         f"parameters cannot absorb; refit Delta chi2 {r['delta_chi2']:+.1f}, "
+                         f"Delta BIC {r['delta_bic']:+.1f}; leave-one-condition-out error "
+                         f"{r['loco_error']:.2f} (base {r['loco_error_base']:.2f}) sigma")
+    best = rows[0] if rows else None
+    if best is not None:  # mechanisms these data cannot tell apart from the best
+        best["ambiguous_with"] = [r["name"] for r in rows[1:]
+                                  if r["delta_bic"] - best["delta_bic"] < 2.0
+                                  and r["delta_bic"] < -6.0]
+    chosen = None
+    if best is not None and p_base < alpha and best["delta_bic"] < -6.0 and \
+            best["loco_error"] < best["loco_error_base"]:
+        chosen = best
+    return rows, chosen
+
+
+# ------------------------------------------------------------------------ extension
+def refit_extended(measured: Measured, forward: TwinForward, cal: Calibration,
+                   cand: Candidate, s: np.ndarray, *, estimate=None, n_rep=3, bounds=None,
+                   seed=1, progress=None) -> Calibration:
+    """Recalibrate the base parameters together with ``cand``'s parameter, as the base
+    model was (:func:`calibrate`: design of twice the surface's terms, quadratic surface,
+    minimum, local refinement, confirmation), over the base parameters' bounds and, for
+    the extension, a range from its null value to 3 times
+    ``estimate`` (default: the linear estimate from the sensitivity ``s``; within the
+    candidate's bounds; the
+    extension's effect need not be linear, nor independent of the base parameters, so
+    the linear estimate only places the design)."""
+    use = cal.use
+    if estimate is None:
+        rw = ((measured.value - cal.sim) / cal.sigma)[use]
+        sw = np.nan_to_num(s[use] / cal.sigma[use])
+        estimate = cand.null + (float(sw @ rw / (sw @ sw)) if sw @ sw > 0 else 0.0)
+    a = estimate - cand.null
+    if abs(a) < 1e-12:
+        a = cand.probe - cand.null
+    lo_c, hi_c = cand.bounds
+    if cand.one_sided:
+        lo_e, hi_e = cand.null, min(hi_c, cand.null + 3.0 * abs(a))
+    else:
+        lo_e = max(lo_c, cand.null - 3.0 * abs(a) if a < 0 else cand.null - 0.5 * abs(a))
+        hi_e = min(hi_c, cand.null + 3.0 * abs(a) if a > 0 else cand.null + 0.5 * abs(a))
+    b = {k: tuple((bounds or {}).get(k, BASE_BOUNDS[k])) for k in cal.free}
+    b[cand.parameter] = (lo_e, hi_e)
+    n_terms = 1 + len(b) + len(b) * (len(b) + 1) // 2
+    return calibrate(measured, forward, list(b), b, use=use, n_rep=n_rep, seed=seed,
+                     n_design=2 * n_terms, progress=progress)
+
+
+def default_holdout(measured: Measured) -> np.ndarray:
+    """Held-out observations: per instrument with 3 or more conditions, its highest."""
+    mask = np.zeros(len(measured), bool)
+    for inst in sorted(set(measured.instrument.tolist())):
+        conds = measured.condition_values(inst)
+        if len(conds) >= 3:
+            mask |= (measured.instrument == inst) & (measured.condition_value == conds[-1])
+    return mask
+
+
+def parse_holdout(measured: Measured, items) -> np.ndarray:
+    """Held-out mask from ``["rpm=60", "orifice_mm=28", ...]`` (``none``: nothing)."""
+    mask = np.zeros(len(measured), bool)
+    for item in items:
+        if item.strip().lower() == "none":
+            continue
+        if "=" not in item:
+            raise ValueError(f"holdout {item!r} must look like rpm=60")
+        name, val = item.split("=", 1)
+        try:
+            v = float(val)
+        except ValueError:
+            raise ValueError(f"holdout {item!r}: {val!r} is not a number") from None
+        hit = (measured.condition == name.strip()) & np.isclose(measured.condition_value, v)
+        if not hit.any():
+            raise ValueError(f"holdout {item!r} matches no observation")
+        mask |= hit
+    return mask
+
+
+def series_discrepancy(measured: Measured, alpha=0.01) -> dict | None:
+    """Model-free check of measurement series against each other: where two series
+    measured the same measure at the same condition, their difference against its
+    combined uncertainty.  A simulation gives one value per condition, so a significant
+    difference means no parameter set can fit both series.  None with fewer than two
+    series or no common condition."""
+    names = measured.series_names()
+    if len(names) < 2:
+        return None
+    pairs = []
+    for i in range(len(measured)):
+        for j in range(i + 1, len(measured)):
+            if measured.series[i] != measured.series[j] and \
+                    measured.instrument[i] == measured.instrument[j] and \
+                    measured.measure[i] == measured.measure[j] and \
+                    (measured.condition_value[i] == measured.condition_value[j] or
+                     (np.isnan(measured.condition_value[i]) and
+                      np.isnan(measured.condition_value[j]))):
+                d = measured.value[i] - measured.value[j]
+                s = math.hypot(measured.uncertainty[i], measured.uncertainty[j])
+                pairs.append({"a": measured.labels()[i], "b": measured.labels()[j],
+                              "difference": float(d), "sigma": float(s),
+                              "z": float(d / s)})
+    if not pairs:
+        return None
+    chi2 = float(sum(p["z"] ** 2 for p in pairs))
+    p = float(stats.chi2.sf(chi2, len(pairs)))
+    return {"pairs": pairs, "chi2": chi2, "dof": len(pairs), "p_value": p,
+            "consistent": bool(p >= alpha),
+            "verdict": ("the series agree where they overlap" if p >= alpha else
+                        f"the series disagree where they overlap (chi2 {chi2:.1f} on "
+                        f"{len(pairs)} dof, p = {p:.2g}): no parameter set can fit both; "
+                        "fit them separately or find what differed between them")}
+
+
+def series_consistency(measured: Measured, cal: Calibration, alpha=0.01) -> dict | None:
+    """Can the measurement series be fitted by one parameter set?  On the base surface:
+    chi^2 of the joint fit minus the sum of the per-series fits, against chi^2 with
+    (n_series - 1) x n_free degrees of freedom.  None with fewer than two series."""
+    names = measured.series_names()
+    if len(names) < 2 or cal.surface is None:
+        return None
+    surf = cal.surface
+    sig = np.sqrt(measured.uncertainty**2 + surf.rms**2)
+    offset = np.nan_to_num(cal.sim - surf(cal.estimate)[0])
+
+    def best(mask):
+        def chi2(th):
+            return _chi2(((measured.value - surf(th)[0] - offset) / sig)[mask])
+        x = _minimise(chi2, surf.lo, surf.hi, [cal.estimate, (surf.lo + surf.hi) / 2])
+        return x, chi2(x)
+
+    joint_x, joint = best(cal.use)
+    per = {}
+    for n in names:
+        m = cal.use & (measured.series == n)
+        if m.sum() == 0:
+            continue
+        x, c = best(m)
+        per[n] = {"estimate": dict(zip(cal.free, map(float, x))), "chi2": float(c),
+                  "n": int(m.sum())}
+    delta = joint - sum(v["chi2"] for v in per.values())
+    dof = max((len(per) - 1) * len(cal.free), 1)
+    p = float(stats.chi2.sf(max(delta, 0.0), dof))
+    return {"series": per, "joint_chi2": float(joint), "delta_chi2": float(delta),
+            "dof": dof, "p_value": p, "consistent": bool(p >= alpha),
+            "verdict": ("the series can be fitted by one parameter set" if p >= alpha else
+                        "the series cannot both be fitted by one parameter set "
+                        f"(Delta chi2 {delta:.1f} on {dof} dof, p = {p:.2g}); they are "
+                        "reported separately, not averaged")}
+
+
+def _rms(x):
+    x = x[np.isfinite(x)]
+    return float(np.sqrt(np.mean(x * x))) if x.size else float("nan")
+
+
+def _errors(measured, cal, mask):
+    """RMS residual in sigma over ``mask`` and absolute RMS error per measure."""
+    r = cal.residuals(measured)
+    per = {}
+    for inst, meas in measured.groups():
+        g = mask & (measured.instrument == inst) & (measured.measure == meas)
+        if g.any():
+            per[f"{inst}.{meas}"] = _rms(measured.value[g] - cal.sim[g])
+    return _rms(r[mask]), per
+
+
+def diagnose(measured: Measured, forward: TwinForward, *, free=("restitution", "mu_s",
+             "mu_r", "ced"), bounds=None, holdout=None, candidates=CANDIDATES, n_rep=3,
+             n_probe=2, n_design=None, alpha=0.01, progress=None) -> dict:
+    """The whole workflow (module doc): returns a JSON-able dict; the Calibration
+    objects are under the keys ``_base`` and ``_extended``."""
+    t0 = time.perf_counter()
+    held = default_holdout(measured) if holdout is None else np.asarray(holdout, bool)
+    use = ~held
+    if use.sum() <= len(free):
+        raise ValueError(f"{int(use.sum())} observations left for calibration: need more "
+                         f"than the {len(free)} free parameters")
+    base = calibrate(measured, forward, free, bounds, use=use, n_design=n_design,
+                     n_rep=n_rep, progress=progress)
+    r_base = base.residuals(measured)
+    S = candidate_sensitivities(measured, forward, base, candidates,
+                                n_probe=min(n_rep, n_probe), progress=progress)
+    rows, chosen = rank_candidates(measured, base, S, candidates, alpha)
+    ext = base
+    if chosen is not None:
+        cand = next(c for c in candidates if c.name == chosen["name"])
+        k = list(candidates).index(cand)
+        if progress:
+            progress(f"recalibrating with {cand.name}")
+        ext = refit_extended(measured, forward, base, cand, S[k], estimate=chosen["value"],
+                             n_rep=n_rep, bounds=bounds, progress=progress)
+    hb, per_b = _errors(measured, base, held)
+    he, per_e = _errors(measured, ext, held)
+    cb, per_cb = _errors(measured, base, use)
+    ce, per_ce = _errors(measured, ext, use)
+    out = {
+        "n_observations": len(measured), "n_calibration": int(use.sum()),
+        "heldout": [lab for lab, h in zip(measured.labels(), held) if h],
+        "free": list(free),
+        "base": _cal_summary(base),
+        "chi2_per_dof_base": base.chi2_per_dof, "p_value_base": base.p_value,
+        "residuals_base": residual_table(measured, base),
+        "structure_base": structure_tests(measured, r_base, use),
+        "series": series_consistency(measured, base, alpha),
+        "series_overlap": series_discrepancy(measured, alpha),
+        "candidates": rows,
+        "chosen": None if chosen is None else chosen["name"],
+        "verdict": (f"{chosen['name']} ({chosen['parameter']} = "
+                    f"{ext.params[chosen['parameter']]:.4g} +- {ext.stderr[-1]:.2g} after "
+                    "recalibration) explains the misfit best"
+                    + (f"; {', '.join(chosen['ambiguous_with'])} fit(s) the data almost as "
+                       "well (Delta BIC within 2): these data cannot tell them apart"
+                       if chosen.get("ambiguous_with") else "")
+                    + (f"; but the extended model still misfits (p = {ext.p_value:.2g}): "
+                       "this mechanism is not the whole story"
+                       if ext.p_value < alpha else "")
+                    + ("; its fitted value is at the edge of the range searched"
+                       if _at_bound(ext) else "") if chosen is not None
+                    else ("no extension warranted: the base misfit is consistent with the "
+                          f"noise (p = {base.p_value:.2g})" if base.p_value >= alpha else
+                          "no extension warranted: the base model misfits (p = "
+                          f"{base.p_value:.2g}) but no candidate explains it with strong "
+                          "evidence")),
+        "extended": _cal_summary(ext) if chosen is not None else None,
+        "chi2_per_dof_extended": ext.chi2_per_dof, "p_value_extended": ext.p_value,
+        "residuals_extended": residual_table(measured, ext),
+        "heldout_error_base": hb, "heldout_error_extended": he,
+        "heldout_error_per_measure_base": per_b, "heldout_error_per_measure_extended": per_e,
+        "calibration_error_per_measure_base": per_cb,
+        "calibration_error_per_measure_extended": per_ce,
+        "calibration_error_base": cb, "calibration_error_extended": ce,
+        "n_simulated_worlds": forward.n_simulated, "wall_s": time.perf_counter() - t0,
+        "_base": base, "_extended": ext,
+    }
+    return out
+
+
+def _at_bound(cal: Calibration) -> bool:
+    """Whether the last free parameter (an extension) ended at its design range's edge."""
+    if cal.surface is None:
+        return False
+    lo, hi, x = cal.surface.lo[-1], cal.surface.hi[-1], cal.estimate[-1]
+    return bool(min(x - lo, hi - x) < 1e-3 * (hi - lo))
+
+
+def _cal_summary(cal: Calibration) -> dict:
+    return {"parameters": {k: float(v) for k, v in cal.params.items()},
+            "free": list(cal.free),
+            "estimate": dict(zip(cal.free, map(float, cal.estimate))),
+            "stderr": dict(zip(cal.free, map(float, cal.stderr))),
+            "determined": dict(cal.determined), "tradeoffs": list(cal.tradeoffs),
+            "chi2": cal.chi2, "dof": cal.dof, "chi2_per_dof": cal.chi2_per_dof,
+            "p_value": cal.p_value}
+
+
+# ------------------------------------------------------------------------ outputs
+def public(result: dict) -> dict:
+    """The JSON-able part of a :func:`diagnose` result."""
+    return {k: v for k, v in result.items() if not k.startswith("_")}
+
+
+def calibration_dataset(measured: Measured, cal: Calibration):
+    """xarray Dataset of a calibration: per observation the measured value, sigma,
+    simulated mean, seed std and residual; the estimates; the design."""
+    import xarray as xr
+
+    ds = xr.Dataset(
+        {"measured": ("obs", measured.value), "sigma": ("obs", cal.sigma),
+         "simulated": ("obs", cal.sim), "sim_std": ("obs", cal.sim_std),
+         "residual_sigma": ("obs", cal.residuals(measured)), "used": ("obs", cal.use),
+         "estimate": ("parameter", cal.estimate), "stderr": ("parameter", cal.stderr),
+         "correlation": (("parameter", "parameter2"), cal.correlation)},
+        coords={"obs": measured.labels(), "parameter": cal.free, "parameter2": cal.free},
+        attrs={"chi2": cal.chi2, "dof": cal.dof, "p_value": cal.p_value,
+               "parameters_json": json.dumps(cal.params), "source": measured.source})
+    if cal.design is not None:
+        X, Y = cal.design
+        ds["design_inputs"] = (("design", "parameter"), X)
+        ds["design_outputs"] = (("design", "obs"), Y)
+    return ds
+
+
+def diagnosis_dataset(measured: Measured, result: dict):
+    import xarray as xr
+
+    base, ext = result["_base"], result["_extended"]
+    held = np.array([lab in result["heldout"] for lab in measured.labels()])
+    cands = result["candidates"]
+    ds = xr.Dataset(
+        {"measured": ("obs", measured.value), "uncertainty": ("obs", measured.uncertainty),
+         "sim_base": ("obs", base.sim), "sim_extended": ("obs", ext.sim),
+         "residual_base": ("obs", base.residuals(measured)),
+         "residual_extended": ("obs", ext.residuals(measured)), "heldout": ("obs", held),
+         **{k: ("candidate", np.array([c[k] for c in cands], float))
+            for k in ("value", "stderr", "explained_share", "delta_chi2", "delta_aic",
+                      "delta_bic", "loco_error", "rank")}},
+        coords={"obs": measured.labels(), "candidate": [c["name"] for c in cands],
+                "parameter": ("candidate", [c["parameter"] for c in cands])},
+        attrs={k: (v if v is not None else "none") for k, v in result.items()
+               if isinstance(v, (int, float, str)) or v is None})
+    return ds
+
+
+def model_toml(result: dict) -> str:
+    """The saved model configuration: base parameters and the chosen extension."""
+    cal = result["extended"] or result["base"]
+    lines = ["# demwarp model configuration written by `demwarp diagnose`",
+             f"# verdict: {result['verdict']}", "", "[parameters]"]
+    lines += [f"{k} = {v!r}" for k, v in cal["parameters"].items()]
+    lines += ["", "[uncertainty]"]
+    lines += [f"{k} = {v!r}" for k, v in cal["stderr"].items() if np.isfinite(v)]
+    if result["chosen"]:
+        best = next(c for c in result["candidates"] if c["name"] == result["chosen"])
+        lines += ["", "[extension]", f"name = {best['name']!r}",
+                  f"parameter = {best['parameter']!r}",
+                  f"value = {cal['parameters'][best['parameter']]!r}"]
+    return "\n".join(lines) + "\n"
+
+
+def residual_figure(measured: Measured, result: dict, path) -> Path:
+    """Residuals in sigma per observation, base and extended, held-out ones marked."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    labels = measured.labels()
+    rb = np.array([r["residual_sigma"] for r in result["residuals_base"]])
+    re_ = np.array([r["residual_sigma"] for r in result["residuals_extended"]])
+    held = np.array([lab in result["heldout"] for lab in labels])
+    y = np.arange(len(labels))
+    fig, ax = plt.subplots(figsize=(7.5, 0.32 * len(labels) + 1.6))
+    ax.barh(y + 0.2, rb, 0.4, label=f"base (chi2/dof {result['chi2_per_dof_base']:.2f})",
+            color="tab:red")
+    ax.barh(y - 0.2, re_, 0.4, color="tab:blue",
+            label=f"extended: {result['chosen'] or 'none'} "
+                  f"(chi2/dof {result['chi2_per_dof_extended']:.2f})")
+    for i in np.flatnonzero(held):
+        ax.axhspan(i - 0.5, i + 0.5, color="0.9", zorder=0)
+    ax.axvline(0, color="k", lw=0.8)
+    for v in (-2, 2):
+        ax.axvline(v, color="0.5", lw=0.6, ls="--")
+    ax.set_yticks(y, [lab + ("  (held out)" if h else "") for lab, h in zip(labels, held)],
+                  fontsize=7)
+    ax.set_xlabel("residual (measured - simulated) / sigma")
+    ax.legend(fontsize=7, loc="best")
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def write_report(measured: Measured, result: dict, out) -> list[Path]:
+    """diagnosis.json, diagnosis.nc, calibration.nc, model.toml, residuals.png and
+    report.md in ``out``."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    pub = public(result)
+    paths = [out / "diagnosis.json", out / "model.toml"]
+    paths[0].write_text(json.dumps(pub, indent=1, default=float))
+    paths[1].write_text(model_toml(result))
+    paths.append(out / "diagnosis.nc")
+    diagnosis_dataset(measured, result).to_netcdf(paths[-1])
+    paths.append(out / "calibration.nc")
+    calibration_dataset(measured, result["_base"]).to_netcdf(paths[-1])
+    paths.append(residual_figure(measured, result, out / "residuals.png"))
+    lines = [f"# Discrepancy report: {measured.source}", "",
+             f"**Verdict:** {result['verdict']}.", "",
+             f"Base model: chi2/dof {result['chi2_per_dof_base']:.2f} "
+             f"(p = {result['p_value_base']:.2g}) on {result['n_calibration']} observations; "
+             f"free parameters {', '.join(result['free'])}.", ""]
+    b = result["base"]
+    lines += ["| parameter | estimate | stderr | determined |", "|---|---|---|---|"]
+    lines += [f"| {k} | {b['estimate'][k]:.4g} | {b['stderr'][k]:.2g} | {b['determined'][k]} |"
+              for k in b["free"]]
+    for t in b["tradeoffs"]:
+        lines.append(f"\n- {t['note']}")
+    lines += ["", "## Residual structure along the conditions (base model)", "",
+              "| instrument | measure | series | n | slope (sigma/unit) | p | trend |",
+              "|---|---|---|---|---|---|---|"]
+    for s in result["structure_base"]:
+        lines.append(f"| {s['instrument']} | {s['measure']} | {s['series']} | {s['n']} | "
+                     f"{s['slope_sigma_per_unit']:+.3g} | {s['p_value']:.2g} | "
+                     f"{'yes' if s['trend'] else 'no'} |")
+    if result.get("series_overlap"):
+        lines += ["", f"**Series where they overlap (model-free):** "
+                      f"{result['series_overlap']['verdict']}."]
+    if result["series"]:
+        lines += ["", f"**Series (on the base model):** {result['series']['verdict']}."]
+    lines += ["", "## Candidate extensions", "",
+              "| rank | candidate | parameter | fitted | Delta BIC | LOCO error | evidence |",
+              "|---|---|---|---|---|---|---|"]
+    for c in result["candidates"]:
+        lines.append(f"| {c['rank']} | {c['name']} | {c['parameter']} | {c['value']:.4g} +- "
+                     f"{c['stderr']:.2g} | {c['delta_bic']:+.1f} | {c['loco_error']:.2f} | "
+                     f"{c['evidence']} |")
+    lines += ["", "## Gain", "",
+              "| | base | extended |", "|---|---|---|",
+              f"| chi2/dof (calibration) | {result['chi2_per_dof_base']:.2f} | "
+              f"{result['chi2_per_dof_extended']:.2f} |",
+              f"| RMS residual, held out ({', '.join(result['heldout']) or 'none'}) [sigma] | "
+              f"{result['heldout_error_base']:.2f} | {result['heldout_error_extended']:.2f} |"]
+    for k, v in result["calibration_error_per_measure_base"].items():
+        lines.append(f"| RMS error {k} (calibration) | {v:.3g} | "
+                     f"{result['calibration_error_per_measure_extended'][k]:.3g} |")
+    lines += ["", "![residuals](residuals.png)", "",
+              f"{result['n_simulated_worlds']} simulated (set, seed) pairs, "
+              f"{result['wall_s']:.0f} s."]
+    paths.append(out / "report.md")
+    paths[-1].write_text("\n".join(lines) + "\n")
+    return paths
+
+
+# ------------------------------------------------------------------------ synthetic data
+HEAP_MEASURES = ("angle_of_repose_deg", "heap_height_mm", "heap_mass_g")
+NOISE = {"angle_of_repose_deg": 0.5, "heap_height_mm": 0.3, "heap_mass_g": 0.05,
+         "bulk_density_kg_m3": 4.0}
+"""Stated size (one standard deviation) of the noise added to each measure."""
+
+
+def heap_template(speeds=(40.0, 80.0)) -> Measured:
+    """Heap observations at each lift speed [mm/s] (angle, height, mass on the support)
+    and the fill's bulk density once (at the first speed); values still zero."""
+    rows = [(m, v) for v in speeds for m in HEAP_MEASURES]
+    rows.append(("bulk_density_kg_m3", speeds[0]))
+    n = len(rows)
+    return Measured(
+        instrument=np.array(["heap"] * n), measure=np.array([m for m, _ in rows]),
+        condition=np.array(["lift_mm_s"] * n), condition_value=np.array([v for _, v in rows]),
+        value=np.zeros(n), uncertainty=np.ones(n),
+        units=np.array([MEASURES["heap"][m][0] for m, _ in rows]), series=np.array([""] * n),
+        source="synthetic")
+
+
+def synthetic_measured(truth: dict, *, preset="micro", seeds=(100, 101, 102), noise_seed=0,
+                  template=None, cache=None) -> Measured:
+    """The twin at ``truth`` (base parameters and any hidden extension), the mean of
+    ``seeds`` plus Gaussian noise of :data:`NOISE`; the stated uncertainty combines the
+    noise and the truth's own seed-to-seed spread of the mean (pooled per measure)."""
+    m = template or heap_template()
+    fwd = TwinForward(m, preset, fixed=truth, cache=cache)
+    Y = fwd([{}], list(seeds))[0]
+    rng = np.random.default_rng(noise_seed)
+    noise = np.array([NOISE[k] for k in m.measure])
+    var = np.var(Y, axis=0, ddof=1)
+    spread = np.zeros(len(m))
+    for meas in set(m.measure.tolist()):
+        g = m.measure == meas
+        spread[g] = np.sqrt(np.mean(var[g]))
+    out = m.select(np.ones(len(m), bool))
+    out.value = Y.mean(axis=0) + rng.normal(0.0, noise)
+    out.uncertainty = np.sqrt(noise**2 + spread**2 / len(seeds))
+    out.source = f"synthetic: {preset} heap twin at {truth}, seeds {list(seeds)}"
+    return out
+

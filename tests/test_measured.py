@@ -1,0 +1,67 @@
+"""The measured-data format: CSV, TOML and netCDF forms, unit checks, clear errors."""
+
+import numpy as np
+import pytest
+
+from studies.measured import read_measured, write_measured
+
+CSV = """# density_kg_m3 = 1580
+# name = MCC
+instrument,measure,rpm,orifice_mm,value,uncertainty,units,series
+drum,dynamic_angle_deg,10,,37.9,0.5,deg,a
+drum,dynamic_angle_deg,30,,48.6,0.5,degree,a
+flow,mass_flow_g_s,,12,0.0101,0.0002,kg/s,
+"""
+
+
+def test_csv_reads_converts_units_and_round_trips(tmp_path):
+    p = tmp_path / "m.csv"
+    p.write_text(CSV)
+    m = read_measured(p)
+    assert len(m) == 3 and m.material["density_kg_m3"] == 1580.0
+    assert m.units.tolist() == ["deg", "deg", "g s-1"]
+    assert m.value[2] == pytest.approx(10.1) and m.uncertainty[2] == pytest.approx(0.2)
+    assert m.condition.tolist() == ["rpm", "rpm", "orifice_mm"]
+    assert m.condition_values("drum") == [10.0, 30.0]
+    back = read_measured(write_measured(m, tmp_path / "m.nc"))
+    assert np.allclose(back.value, m.value) and back.series.tolist() == m.series.tolist()
+    assert back.material["density_kg_m3"] == 1580.0
+
+
+def test_toml_form_with_size_classes(tmp_path):
+    p = tmp_path / "m.toml"
+    p.write_text('[material]\ndensity_kg_m3 = 1500\npsd_um = [500, 1000]\n'
+                 'psd_fractions = [0.5, 0.5]\n\n[[observation]]\ninstrument = "heap"\n'
+                 'measure = "angle_of_repose_deg"\nvalue = 40.0\nuncertainty = 1.0\n'
+                 'units = "deg"\n')
+    m = read_measured(p)
+    assert m.condition.tolist() == [""] and np.isnan(m.condition_value[0])
+    assert m.material["psd_um"] == [500.0, 1000.0]
+
+
+@pytest.mark.parametrize("row, message", [
+    ("drum,dynamic_angle_deg,10,,37.9,-0.5,deg,", "line 2: uncertainty must be > 0"),
+    ("drum,angle,10,,37.9,0.5,deg,", "line 2: measure 'angle' is not a drum measure"),
+    ("mixer,dynamic_angle_deg,10,,37.9,0.5,deg,", "line 2: instrument 'mixer'"),
+    ("drum,dynamic_angle_deg,,,37.9,0.5,deg,", "needs its condition 'rpm'"),
+    ("drum,dynamic_angle_deg,10,,37.9,0.5,m/s,", "units 'm/s' do not fit"),
+    ("drum,dynamic_angle_deg,10,,abc,0.5,deg,", "value 'abc' is not a number"),
+])
+def test_bad_rows_are_named(tmp_path, row, message):
+    p = tmp_path / "bad.csv"
+    p.write_text("instrument,measure,rpm,orifice_mm,value,uncertainty,units,series\n" + row + "\n")
+    with pytest.raises(ValueError, match=message):
+        read_measured(p)
+
+
+def test_bad_files(tmp_path):
+    with pytest.raises(ValueError, match="does not exist"):
+        read_measured(tmp_path / "none.csv")
+    p = tmp_path / "m.toml"
+    p.write_text("[material]\ncolour = 'white'\n")
+    with pytest.raises(ValueError, match="unknown material fact 'colour'"):
+        read_measured(p)
+    p = tmp_path / "m.xlsx"
+    p.write_text("x")
+    with pytest.raises(ValueError, match="unknown measured-data format"):
+        read_measured(p)
