@@ -4,7 +4,8 @@
     demwarp demo [--particles N] [--device D] [--out DIR]
     demwarp twin NAME [options]       (NAME: a twin module of ``twins`` with a ``cli``)
     demwarp study run NAME|FILE [--twin T] [--preset P] [--out DIR] [--scheduler ADDR]
-                                [--limit N] [--device D] [--batch-size B]
+                                [--workers N] [--gpus N] [--limit N] [--device D]
+                                [--batch-size B]
     demwarp study analyze DIR
     demwarp study report DIR
     demwarp calibrate MEASURED [--twin T] [--preset P] [--free ...] [--out DIR] [--json]
@@ -115,6 +116,9 @@ def _study(argv) -> int:
     r.add_argument("--workers", type=int, default=None,
                    help="run on a local Dask cluster of this many single-threaded worker "
                         "processes (Warp runs each CPU kernel on one core)")
+    r.add_argument("--gpus", type=int, default=None,
+                   help="run on a local Dask cluster of one worker per GPU (this many; 0: "
+                        "every GPU Warp sees), worker i on cuda:i")
     r.add_argument("--limit", type=int, default=None, help="run only the first N samples")
     r.add_argument("--device", default=None)
     r.add_argument("--batch-size", type=int, default=None, help="samples per simulation")
@@ -145,7 +149,16 @@ def _study(argv) -> int:
         specs = study_specs(args.name, args.twin, args.preset)
         out = Path(args.out or Path("runs") / args.name)
         scheduler, cluster = args.scheduler, None
-        if args.workers and not scheduler:
+        device = args.device
+        if args.gpus is not None and not scheduler:
+            from dask.distributed import Client
+
+            from .runner import PER_WORKER_GPU, local_gpu_cluster
+
+            cluster = local_gpu_cluster(args.gpus or None)
+            scheduler = Client(cluster)
+            device = PER_WORKER_GPU
+        elif args.workers and not scheduler:
             from dask.distributed import Client, LocalCluster
 
             cluster = LocalCluster(n_workers=args.workers, threads_per_worker=1,
@@ -154,7 +167,7 @@ def _study(argv) -> int:
         try:
             for twin, spec in specs.items():
                 folder = out if len(specs) == 1 else out / twin
-                path = run_study(spec, folder, preset=args.preset, device=args.device,
+                path = run_study(spec, folder, preset=args.preset, device=device,
                                  scheduler=scheduler, limit=args.limit,
                                  batch_size=args.batch_size, progress=not args.no_progress)
                 print(f"{spec.name}: {path}")

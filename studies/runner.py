@@ -209,11 +209,47 @@ def _failed_record(message: str) -> dict:
     return {"status": "failed", "message": message}
 
 
+PER_WORKER_GPU = "cuda:worker"
+"""Device name meaning: the GPU of this Dask worker (worker i of a local GPU cluster uses
+cuda:i; see :func:`local_gpu_cluster`)."""
+
+
+def worker_device(device: str | None) -> str | None:
+    """``device``, with :data:`PER_WORKER_GPU` resolved to ``cuda:<worker name>`` inside a
+    Dask worker (``cuda:0`` outside one)."""
+    if device != PER_WORKER_GPU:
+        return device
+    try:
+        from dask.distributed import get_worker
+
+        return f"cuda:{int(get_worker().name)}"
+    except (ImportError, ValueError):
+        return "cuda:0"
+
+
+def local_gpu_cluster(n_gpus: int | None = None):
+    """A local Dask cluster with one single-threaded worker process per GPU, named 0 to
+    n-1, so that with ``device=PER_WORKER_GPU`` worker i runs its batches on cuda:i.
+    The scheduler hands each batch to whichever worker is free, so no GPU idles while
+    batches remain.  ``n_gpus``: default every CUDA device Warp sees."""
+    from dask.distributed import LocalCluster
+
+    if n_gpus is None:
+        import warp as wp
+
+        n_gpus = wp.get_cuda_device_count()
+    if int(n_gpus) < 1:
+        raise ValueError(f"need at least one GPU for a GPU cluster, got {n_gpus!r}")
+    return LocalCluster(n_workers=int(n_gpus), threads_per_worker=1, processes=True,
+                        dashboard_address=None)
+
+
 def run_batch(twin: str, preset: str, idx, X, names, seeds, conditions: dict,
               device: str | None = None) -> xr.Dataset:
     """Run samples ``idx`` (rows of X) as worlds of one simulation; if that fails, run
     them one by one so that only the bad ones are lost.  Returns the batch Dataset (with
     attribute ``device``)."""
+    device = worker_device(device)
     ad = adapter(twin)
     fn = ad.function()
     sets = [dict(zip(names, map(float, row))) for row in X]
@@ -248,6 +284,8 @@ def _write_atomic(ds: xr.Dataset, path: Path) -> None:
 def default_batch_size(device: str | None) -> int:
     import warp as wp
 
+    if device == PER_WORKER_GPU:
+        return 256
     return 256 if wp.get_device(device).is_cuda else 16
 
 

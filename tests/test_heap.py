@@ -1,8 +1,9 @@
 """Tests of the GranuHeap twin (twins.heap) at the tiny preset, on Warp's CPU device.
 
-One batch of ten worlds (one simulation) carries the physics checks: five seeds of the
-default set (e 0.5, mu_s 0.5, mu_r 0.1, CED 0) for the seed-to-seed spread, rolling
-friction 0.01 and 0.4, CED 3e4 J/m^3, restitution 0.1 and 0.9.  Run with ``-s`` to see
+One batch of 13 worlds carries the physics checks: five seeds of the default set
+(e 0.5, mu_s 0.5, mu_r 0.1, CED 0) for the seed-to-seed spread, rolling friction 0.01
+and 0.4, CED 3e4 J/m^3, restitution 0.1 and 0.9, sliding friction 0.05, 0.3 and 0.9
+(e 0.1 needs a smaller time step and runs as its own simulation).  Run with ``-s`` to see
 the angles, the spread and the wall times.  The synthetic-cone test of the measurement
 itself is in test_measure.py.
 """
@@ -22,8 +23,9 @@ from twins import heap
 
 BASE = {"restitution": 0.5, "mu_s": 0.5, "mu_r": 0.1, "ced": 0.0}
 SETS = [BASE] * 5 + [{"mu_r": 0.01}, {"mu_r": 0.4}, {"ced": 3.0e4},
-                     {"restitution": 0.1}, {"restitution": 0.9}]
-SEEDS = [0, 1, 2, 3, 4, 0, 0, 0, 0, 0]
+                     {"restitution": 0.1}, {"restitution": 0.9},
+                     {"mu_s": 0.05}, {"mu_s": 0.3}, {"mu_s": 0.9}]
+SEEDS = [0, 1, 2, 3, 4, 0, 0, 0, 0, 0, 0, 0, 0]
 REQUIRED = ("angle_of_repose_deg", "angle_of_repose_views_deg", "heap_height_mm", "n_particles",
             "parameters", "preset", "seed", "simulated_s", "wall_s", "device")
 
@@ -95,6 +97,15 @@ def test_angle_rises_with_rolling_friction(batch):
 def test_angle_rises_with_cohesion(batch):
     sd = spread(batch)["std_deg"]
     assert angle(batch, 7) > spread(batch)["mean_deg"] + max(3 * sd, 3.0)
+
+
+def test_sliding_friction_saturates_above_about_0_3(batch):
+    """The reference study's finding: the angle rises steeply with mu_s up to about 0.3
+    and hardly above it (measured at tiny: 17.2, 30.2, 32.5 deg at 0.05, 0.3, 0.9)."""
+    low, mid, high = angle(batch, 10), angle(batch, 11), angle(batch, 12)
+    sd = spread(batch)["std_deg"]
+    assert mid - low > 3.0 * max(high - mid, 3 * sd)
+    assert abs(high - spread(batch)["mean_deg"]) < max(3.0, 4 * sd)
 
 
 def test_restitution_has_little_effect(batch):

@@ -91,6 +91,28 @@ def test_dask_local_cluster_gives_the_same_dataset(fake, tmp_path):
     xr.testing.assert_identical(local.drop_attrs(), dist.drop_attrs())
 
 
+def test_one_worker_per_gpu_names_its_device():
+    """The multi-GPU code path on CPU workers: in a cluster of 2 workers named 0 and 1,
+    the per-worker device resolves to cuda:0 on one and cuda:1 on the other, and batches
+    go to whichever worker is free (no GPU idles: both workers get work)."""
+    import time as _time
+
+    from dask.distributed import Client, LocalCluster
+
+    def where(_):
+        _time.sleep(0.2)
+        return runner.worker_device(runner.PER_WORKER_GPU)
+
+    assert runner.worker_device(runner.PER_WORKER_GPU) == "cuda:0"  # outside a worker
+    assert runner.worker_device("cpu") == "cpu"
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=False,
+                      dashboard_address=None) as cluster, Client(cluster) as client:
+        got = client.gather(client.map(where, range(8), pure=False))
+    assert set(got) == {"cuda:0", "cuda:1"}
+    with pytest.raises(ValueError, match="at least one GPU"):
+        runner.local_gpu_cluster(0)
+
+
 def test_analyze_and_report(fake, tmp_path):
     small = tmp_path / "small"
     runner.run_study(spec(n=40), small, batch_size=40, progress=False)
