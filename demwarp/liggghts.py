@@ -189,6 +189,14 @@ def _check_material(youngs, poisson, restitution, mu_s, mu_r, ced, what="particl
         raise ValueError(f"{what} mu_s, mu_r, ced must be >= 0 (got {mu_s}, {mu_r}, {ced})")
 
 
+def _particle_arrays(positions, radii):
+    """Positions (n x 3) and radii (n) as float64 arrays; refuses an empty set."""
+    pos = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
+    if len(pos) == 0:
+        raise ValueError("no particles")
+    return pos, np.broadcast_to(np.asarray(radii, dtype=np.float64), (len(pos),)).copy()
+
+
 def _deck_head(skin, dt, youngs, poisson, restitution, mu_s, mu_r, ced,
                wall_material=None) -> list[str]:
     """The first lines of every deck: units and atoms, the data file, the neighbour
@@ -614,11 +622,8 @@ def run_from_state(positions, radii, density, velocities=None, *, youngs, poisso
     loop_time, particle-steps per second), ``wall_time`` (whole process),
     ``thermo`` (dict of arrays), ``deck`` (input script text).
     """
-    pos = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
+    pos, rad = _particle_arrays(positions, radii)
     n = len(pos)
-    if n == 0:
-        raise ValueError("no particles")
-    rad = np.broadcast_to(np.asarray(radii, dtype=np.float64), (n,)).copy()
     b = _parse_box(box)
     steps = int(steps)
     if steps < 0 or dt <= 0 or skin <= 0:
@@ -985,11 +990,8 @@ def run_mesh_from_state(positions, radii, density, velocities=None, *, youngs, p
     procs, steps, atoms), ``loop_time`` (sum), ``steps`` (sum), ``atoms`` (at
     the end), ``n_lost``, ``wall_time``, ``thermo``, ``stdout``, ``deck``.
     """
-    pos = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
+    pos, rad = _particle_arrays(positions, radii)
     n = len(pos)
-    if n == 0:
-        raise ValueError("no particles")
-    rad = np.broadcast_to(np.asarray(radii, dtype=np.float64), (n,)).copy()
     b = _parse_box(box)
     if dt <= 0 or skin <= 0:
         raise ValueError("dt > 0 and skin > 0 are required")

@@ -165,7 +165,7 @@ class Simulation:
         m, kern, dev = self.model, self.kern, self.device
         # the walls as they move in this simulation (the Model keeps the initial ones)
         self.world_walls = [list(w.walls) for w in m.worlds]
-        S, V = kern.scalar, kern.vec
+        V = kern.vec
         pp = []
         for w in range(m.n_worlds):
             pp.append(self._law(m.pair_law_values(w)))
