@@ -284,12 +284,12 @@ def _build(S):  # noqa: C901 - one closure per precision holds every kernel
             r = wp.length(d)
             rj = radius[j]
             dn = ri + rj - r
-            rstar = ri * rj / (ri + rj)
             if active[j] == 0 or dn <= S(0.0):
                 nbr_hist[slot] = V()
                 if law.bridge > S(0.0) and active[j] != 0:
-                    fi = fi - bridge_force(law, -dn, rstar) * (d / r)
+                    fi = fi - bridge_force(law, -dn, ri * rj / (ri + rj)) * (d / r)
                 continue
+            rstar = ri * rj / (ri + rj)
             n = d / r
             mj = mass[j]
             mstar = mi * mj / (mi + mj)

@@ -189,6 +189,11 @@ def _check_material(youngs, poisson, restitution, mu_s, mu_r, ced, what="particl
         raise ValueError(f"{what} mu_s, mu_r, ced must be >= 0 (got {mu_s}, {mu_r}, {ced})")
 
 
+_FINAL_DUMP = ("write_dump all custom final.dump id type x y z vx vy vz omegax omegay omegaz "
+               'radius modify sort id format "%d %d' + " %.17g" * 10 + '"')
+"""The deck line that dumps the final state at full precision."""
+
+
 def _particle_arrays(positions, radii):
     """Positions (n x 3) and radii (n) as float64 arrays; refuses an empty set."""
     pos = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
@@ -644,9 +649,7 @@ def run_from_state(positions, radii, density, velocities=None, *, youngs, poisso
         f"run {steps}",
     ]
     if dump_final:
-        fmt = "%d %d" + " %.17g" * 10
-        lines.append("write_dump all custom final.dump id type x y z vx vy vz "
-                     f'omegax omegay omegaz radius modify sort id format "{fmt}"')
+        lines.append(_FINAL_DUMP)
     lines.append("")
     deck = "\n".join(lines)
     out: dict[str, Any] = {"deck": deck, "steps": steps}
@@ -1013,9 +1016,7 @@ def run_mesh_from_state(positions, radii, density, velocities=None, *, youngs, p
         lines.append("fix gravi all gravity 9.81 vector 0 0 -1")
     lines.append(str(body).rstrip("\n"))
     if dump_final:
-        fmt = "%d %d" + " %.17g" * 10
-        lines.append("write_dump all custom final.dump id type x y z vx vy vz "
-                     f'omegax omegay omegaz radius modify sort id format "{fmt}"')
+        lines.append(_FINAL_DUMP)
     lines.append("")
     deck = "\n".join(lines)
     out: dict[str, Any] = {"deck": deck}

@@ -138,6 +138,10 @@ class ContactLaw:
     def beta(self) -> float:
         return damping_beta(self.restitution)
 
+    def restitution_at(self, speed: float) -> float:
+        """The restitution at normal impact ``speed`` [m/s] (``restitution_slope``)."""
+        return self.restitution / (1.0 + self.restitution_slope * speed)
+
     @property
     def extensions(self) -> dict:
         """The extension parameters that differ from their null values."""
@@ -343,6 +347,17 @@ def time_step_limits(radius_min: float, material: Material, impact_speed: float 
     tc = hertz_contact_time(0.5 * m, 0.5 * radius_min, y_eff, impact_speed)
     return TimeStepLimits(rayleigh_time(radius_min, material), tc, impact_speed,
                           restitution)
+
+
+def stable_time_step(limits: TimeStepLimits, requested: float | None = None,
+                     period: float | None = None) -> float:
+    """The step to run at: ``requested`` (None: ``limits.default``) lowered to
+    ``limits.limit`` where it is above it; a step that had to change is then rounded down
+    to divide ``period`` [s] (a sampling period) a whole number of times."""
+    dt = limits.default if requested is None else min(float(requested), limits.limit)
+    if period is not None and dt != requested:
+        dt = period / math.ceil(period / dt * (1.0 + 1e-12))
+    return dt
 
 
 def check_time_step(dt: float, limits: TimeStepLimits) -> float:

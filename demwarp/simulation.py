@@ -103,9 +103,8 @@ class Simulation:
     """A batch of worlds stepping together on one device.
 
     Parameters: ``dt`` (default: :attr:`TimeStepLimits.default`, 0.2 Rayleigh times;
-    refused above the stability limit, or lowered to it with ``limit_dt`` True, or to the
-    largest step below it that divides the period ``limit_dt`` [s] when that is a
-    number: then ``dt`` is an upper bound, as the twins' presets give it), ``skin`` [m] (default a quarter of the mean
+    refused above the stability limit; :func:`demwarp.materials.stable_time_step` lowers a
+    requested step to it), ``skin`` [m] (default a quarter of the mean
     diameter), ``precision`` "float32" (default) or "float64", ``max_speed`` [m/s] beyond
     which a particle counts as a runaway, ``impact_speed`` [m/s] for the contact-time
     check, ``check_every`` steps between the host's sanity checks, ``graph`` to capture
@@ -115,8 +114,7 @@ class Simulation:
     def __init__(self, model: Model, *, dt: float | None = None, skin: float | None = None,
                  device: str | None = None, precision: str = "float32",
                  max_speed: float = 50.0, impact_speed: float = 1.0,
-                 check_every: int = 200, graph: bool | None = None,
-                 limit_dt: bool | float = False):
+                 check_every: int = 200, graph: bool | None = None):
         self.model = model
         self.device = wp.get_device(device)
         self.kern = K.kernels_for(precision)
@@ -126,13 +124,8 @@ class Simulation:
         soft = min(model.worlds, key=lambda w: w.material.shear_modulus / w.material.density)
         laws = [w.law for w in model.worlds] + [w.wall_law for w in model.worlds] + \
             [wall.law for w in model.worlds for wall in w.walls if wall.law is not None]
-        e_min = min(law.restitution / (1.0 + law.restitution_slope * impact_speed)
-                    for law in laws)
+        e_min = min(law.restitution_at(impact_speed) for law in laws)
         self.limits = time_step_limits(r_min, soft.material, impact_speed, e_min)
-        if dt is not None and limit_dt is not False and float(dt) > self.limits.limit:
-            dt = self.limits.limit
-            if limit_dt is not True:  # a period the step must divide a whole number of times
-                dt = float(limit_dt) / math.ceil(float(limit_dt) / dt * (1.0 + 1e-12))
         self.dt = self.limits.default if dt is None else check_time_step(dt, self.limits)
         mean_d = 2.0 * float(model.radius.mean())
         self.skin = 0.25 * mean_d if skin is None else float(skin)

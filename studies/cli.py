@@ -252,7 +252,7 @@ def _discrepancy(action: str, argv) -> int:
                               progress=log)
             out.mkdir(parents=True, exist_ok=True)
             D.calibration_dataset(m, cal).to_netcdf(out / "calibration.nc")
-            summary = D._cal_summary(cal)
+            summary = D.calibration_summary(cal)
             summary["residuals"] = D.residual_table(m, cal)
             summary["structure"] = D.structure_tests(m, cal.residuals(m), cal.use)
             summary["series"] = D.series_consistency(m, cal)

@@ -58,7 +58,7 @@ from pathlib import Path
 import numpy as np
 from scipy import optimize, stats
 
-from .measured import MEASURES, Measured
+from .measured import MEASURES, Measured, psd_classes
 
 BASE_BOUNDS = {"restitution": (0.1, 0.9), "mu_s": (0.05, 1.0), "mu_r": (0.0, 0.5),
                "ced": (0.0, 1.0e5)}
@@ -155,22 +155,19 @@ class TwinForward:
         if inst == "drum":
             recs = mod.run_drum_batch(sets, rpm=conds, preset=preset, seeds=seeds,
                                       device=self.device)
-            vals = [{m: [res.get(m) for res in r["results"]] for m in ("dynamic_angle_deg",
-                                                                      "cohesive_index")}
+            vals = [{m: [res.get(m) for res in r["results"]] for m in MEASURES["drum"]}
                     for r in recs]
         elif inst == "flow":
             recs = mod.run_flow_batch(sets, preset=preset, seeds=seeds, orifices=conds,
                                       device=self.device)
-            vals = [{"mass_flow_g_s": list(r["mass_flow_g_s"])} for r in recs]
+            vals = [{m: list(r[m]) for m in MEASURES["flow"]} for r in recs]
         else:  # one batch per lift speed (mm/s; none given: the preset's)
             by_speed = [mod.run_heap_batch(sets, preset=preset, seeds=seeds,
                                            device=self.device,
                                            lift_speed=None if v is None else v * 1e-3)
                         for v in self._heap_speeds(inst)]
             recs = by_speed[0]
-            vals = [{m: [b[i].get(m) for b in by_speed] for m in
-                     ("angle_of_repose_deg", "heap_height_mm", "heap_mass_g",
-                      "bulk_density_kg_m3")}
+            vals = [{m: [b[i].get(m) for b in by_speed] for m in MEASURES["heap"]}
                     for i in range(len(sets))]
         self.wall_s += time.perf_counter() - t0
         self.n_simulated += len(todo)
@@ -246,32 +243,21 @@ def apply_material(preset, material: dict):
     changes = {}
     if "density_kg_m3" in material:
         changes["density"] = float(material["density_kg_m3"])
-    d = material.get("psd_diameters_m")
-    target = preset.sizes.volume_weighted_mean()
+    shape = None
     if "psd_um" in material:
-        cls = SizeDistribution(tuple(np.asarray(material["psd_um"]) * 1e-6),
-                               tuple(material["psd_fractions"]))
-        k = target / cls.volume_weighted_mean()
-        changes["sizes"] = SizeDistribution(tuple(np.asarray(cls.diameters) * k),
-                                            cls.fractions)
-    if "sizes" in changes:  # fines below half the D[4,3] would set the time step alone
-        sz = changes["sizes"]
-        keep = np.asarray(sz.diameters) >= 0.5 * target
-        sz = SizeDistribution(tuple(np.asarray(sz.diameters)[keep]),
-                              tuple(np.asarray(sz.fractions)[keep]))
+        shape = SizeDistribution(tuple(np.asarray(material["psd_um"]) * 1e-6),
+                                 tuple(material["psd_fractions"]))
+    elif len(material.get("psd_diameters_m", ())) > 1:
+        mids, frac = psd_classes(material["psd_diameters_m"])
+        shape = SizeDistribution(tuple(mids), tuple(frac))
+    if shape is not None:  # scaled to the preset's D[4,3]; fines below half of it, which
+        target = preset.sizes.volume_weighted_mean()  # would set the time step alone, out
+        d = np.asarray(shape.diameters) * target / shape.volume_weighted_mean()
+        keep = d >= 0.5 * target
+        kept = SizeDistribution(tuple(d[keep]), tuple(np.asarray(shape.fractions)[keep]))
         changes["sizes"] = SizeDistribution(
-            tuple(np.asarray(sz.diameters) * target / sz.volume_weighted_mean()), sz.fractions)
-    elif d is not None and len(d) > 1:
-        d = np.asarray(d, float)
-        d43 = float((d**4).sum() / (d**3).sum())
-        scaled = d * target / d43
-        lo, hi = np.quantile(scaled, [0.02, 0.98])
-        edges = np.geomspace(lo, hi, 9)
-        idx = np.clip(np.searchsorted(edges, scaled) - 1, 0, 7)
-        counts = np.bincount(idx, minlength=8).astype(float)
-        mids = np.sqrt(edges[:-1] * edges[1:])
-        keep = counts > 0
-        changes["sizes"] = SizeDistribution(tuple(mids[keep]), tuple(counts[keep]))
+            tuple(np.asarray(kept.diameters) * target / kept.volume_weighted_mean()),
+            kept.fractions)
     if not changes:
         return preset
     changes["name"] = preset.name
@@ -667,21 +653,16 @@ def rank_candidates(measured: Measured, cal: Calibration, S: np.ndarray,
 
 # ------------------------------------------------------------------------ extension
 def refit_extended(measured: Measured, forward: TwinForward, cal: Calibration,
-                   cand: Candidate, s: np.ndarray, *, estimate=None, n_rep=3, bounds=None,
-                   seed=1, progress=None) -> Calibration:
+                   cand: Candidate, estimate: float, *, n_rep=3, bounds=None, seed=1,
+                   progress=None) -> Calibration:
     """Recalibrate the base parameters together with ``cand``'s parameter, as the base
     model was (:func:`calibrate`: design of twice the surface's terms, quadratic surface,
     minimum, local refinement, confirmation), over the base parameters' bounds and, for
-    the extension, a range from its null value to 3 times
-    ``estimate`` (default: the linear estimate from the sensitivity ``s``; within the
-    candidate's bounds; the
+    the extension, a range from its null value to 3 times the step to ``estimate`` (the
+    linear estimate of :func:`rank_candidates`), within the candidate's bounds: the
     extension's effect need not be linear, nor independent of the base parameters, so
-    the linear estimate only places the design)."""
+    the linear estimate only places the design."""
     use = cal.use
-    if estimate is None:
-        rw = ((measured.value - cal.sim) / cal.sigma)[use]
-        sw = np.nan_to_num(s[use] / cal.sigma[use])
-        estimate = cand.null + (float(sw @ rw / (sw @ sw)) if sw @ sw > 0 else 0.0)
     a = estimate - cand.null
     if abs(a) < 1e-12:
         a = cand.probe - cand.null
@@ -836,11 +817,10 @@ def diagnose(measured: Measured, forward: TwinForward, *, free=("restitution", "
     ext = base
     if chosen is not None:
         cand = next(c for c in candidates if c.name == chosen["name"])
-        k = list(candidates).index(cand)
         if progress:
             progress(f"recalibrating with {cand.name}")
-        ext = refit_extended(measured, forward, base, cand, S[k], estimate=chosen["value"],
-                             n_rep=n_rep, bounds=bounds, progress=progress)
+        ext = refit_extended(measured, forward, base, cand, chosen["value"], n_rep=n_rep,
+                             bounds=bounds, progress=progress)
     hb, per_b = _errors(measured, base, held)
     he, per_e = _errors(measured, ext, held)
     cb, per_cb = _errors(measured, base, use)
@@ -849,7 +829,7 @@ def diagnose(measured: Measured, forward: TwinForward, *, free=("restitution", "
         "n_observations": len(measured), "n_calibration": int(use.sum()),
         "heldout": [lab for lab, h in zip(measured.labels(), held) if h],
         "free": list(free),
-        "base": _cal_summary(base),
+        "base": calibration_summary(base),
         "chi2_per_dof_base": base.chi2_per_dof, "p_value_base": base.p_value,
         "residuals_base": residual_table(measured, base),
         "structure_base": structure_tests(measured, r_base, use),
@@ -873,7 +853,7 @@ def diagnose(measured: Measured, forward: TwinForward, *, free=("restitution", "
                           "no extension warranted: the base model misfits (p = "
                           f"{base.p_value:.2g}) but no candidate explains it with strong "
                           "evidence")),
-        "extended": _cal_summary(ext) if chosen is not None else None,
+        "extended": calibration_summary(ext) if chosen is not None else None,
         "chi2_per_dof_extended": ext.chi2_per_dof, "p_value_extended": ext.p_value,
         "residuals_extended": residual_table(measured, ext),
         "heldout_error_base": hb, "heldout_error_extended": he,
@@ -895,7 +875,8 @@ def _at_bound(cal: Calibration) -> bool:
     return bool(min(x - lo, hi - x) < 1e-3 * (hi - lo))
 
 
-def _cal_summary(cal: Calibration) -> dict:
+def calibration_summary(cal: Calibration) -> dict:
+    """The JSON-able summary of a :class:`Calibration`."""
     return {"parameters": {k: float(v) for k, v in cal.params.items()},
             "free": list(cal.free),
             "estimate": dict(zip(cal.free, map(float, cal.estimate))),
@@ -1003,6 +984,12 @@ def residual_figure(measured: Measured, result: dict, path) -> Path:
     return path
 
 
+def _md_table(header, rows) -> list[str]:
+    """Markdown table lines."""
+    return (["| " + " | ".join(map(str, header)) + " |", "|" + "---|" * len(header)]
+            + ["| " + " | ".join(map(str, r)) + " |" for r in rows])
+
+
 def write_report(measured: Measured, result: dict, out) -> list[Path]:
     """diagnosis.json, diagnosis.nc, calibration.nc, model.toml, residuals.png and
     report.md in ``out``."""
@@ -1023,30 +1010,29 @@ def write_report(measured: Measured, result: dict, out) -> list[Path]:
              f"(p = {result['p_value_base']:.2g}) on {result['n_calibration']} observations; "
              f"free parameters {', '.join(result['free'])}.", ""]
     b = result["base"]
-    lines += ["| parameter | estimate | stderr | determined |", "|---|---|---|---|"]
-    lines += [f"| {k} | {b['estimate'][k]:.4g} | {b['stderr'][k]:.2g} | {b['determined'][k]} |"
-              for k in b["free"]]
+    lines += _md_table(["parameter", "estimate", "stderr", "determined"],
+                       [(k, f"{b['estimate'][k]:.4g}", f"{b['stderr'][k]:.2g}",
+                         b["determined"][k]) for k in b["free"]])
     for t in b["tradeoffs"]:
         lines.append(f"\n- {t['note']}")
-    lines += ["", "## Residual structure along the conditions (base model)", "",
-              "| instrument | measure | series | n | slope (sigma/unit) | p | trend |",
-              "|---|---|---|---|---|---|---|"]
-    for s in result["structure_base"]:
-        lines.append(f"| {s['instrument']} | {s['measure']} | {s['series']} | {s['n']} | "
-                     f"{s['slope_sigma_per_unit']:+.3g} | {s['p_value']:.2g} | "
-                     f"{'yes' if s['trend'] else 'no'} |")
+    lines += ["", "## Residual structure along the conditions (base model)", ""]
+    lines += _md_table(["instrument", "measure", "series", "n", "slope (sigma/unit)", "p",
+                        "trend"],
+                       [(s["instrument"], s["measure"], s["series"], s["n"],
+                         f"{s['slope_sigma_per_unit']:+.3g}", f"{s['p_value']:.2g}",
+                         "yes" if s["trend"] else "no") for s in result["structure_base"]])
     if result.get("series_overlap"):
         lines += ["", f"**Series where they overlap (model-free):** "
                       f"{result['series_overlap']['verdict']}."]
     if result["series"]:
         lines += ["", f"**Series (on the base model):** {result['series']['verdict']}."]
-    lines += ["", "## Candidate extensions", "",
-              "| rank | candidate | parameter | fitted | Delta BIC | LOCO error | evidence |",
-              "|---|---|---|---|---|---|---|"]
-    for c in result["candidates"]:
-        lines.append(f"| {c['rank']} | {c['name']} | {c['parameter']} | {c['value']:.4g} +- "
-                     f"{c['stderr']:.2g} | {c['delta_bic']:+.1f} | {c['loco_error']:.2f} | "
-                     f"{c['evidence']} |")
+    lines += ["", "## Candidate extensions", ""]
+    lines += _md_table(["rank", "candidate", "parameter", "fitted", "Delta BIC", "LOCO error",
+                        "evidence"],
+                       [(c["rank"], c["name"], c["parameter"],
+                         f"{c['value']:.4g} +- {c['stderr']:.2g}", f"{c['delta_bic']:+.1f}",
+                         f"{c['loco_error']:.2f}", c["evidence"])
+                        for c in result["candidates"]])
     lines += ["", "## Gain", "",
               "| | base | extended |", "|---|---|---|",
               f"| chi2/dof (calibration) | {result['chi2_per_dof_base']:.2f} | "

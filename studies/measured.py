@@ -63,8 +63,7 @@ MEASURES = {
 }
 OPTIONAL_CONDITIONS = {"lift_mm_s"}  # absent: the preset's own lift speed
 _ALIASES = {"kg/m3": "kg m-3", "kg/m^3": "kg m-3", "kg.m-3": "kg m-3", "degree": "deg", "degrees": "deg", "\u00b0": "deg", "g/s": "g s-1",
-            "g.s-1": "g s-1", "kg/s": "kg s-1", "px": "px800",
-            "px (800 px drum diameter)": "px800", "radian": "rad", "radians": "rad"}
+            "g.s-1": "g s-1", "kg/s": "kg s-1", "px (800 px drum diameter)": "px800", "radian": "rad", "radians": "rad"}
 _CONVERT = {("kg s-1", "g s-1"): 1000.0, ("rad", "deg"): 180.0 / math.pi, ("m", "mm"): 1e3}
 CONDITION_COLUMNS = ("rpm", "orifice_mm", "lift_mm_s")
 
@@ -246,6 +245,24 @@ def read_psd(path) -> np.ndarray:
             return d * scale
     raise ValueError(f"{path}: needs a column xFmax, diameter_um or diameter_mm; has "
                      f"{', '.join(rows[0])}")
+
+
+def d43_of(diameters) -> float:
+    """Volume-weighted mean diameter D[4,3] of a list of particle diameters."""
+    d = np.asarray(diameters, float)
+    return float((d**4).sum() / (d**3).sum())
+
+
+def psd_classes(diameters, n: int = 8):
+    """Measured particle diameters as ``n`` classes of equal log-width between their 2nd
+    and 98th percentiles: (class mid diameters, number fractions), empty classes left
+    out."""
+    d = np.asarray(diameters, float)
+    lo, hi = np.quantile(d, [0.02, 0.98])
+    edges = np.geomspace(lo, hi, n + 1)
+    counts = np.bincount(np.clip(np.searchsorted(edges, d) - 1, 0, n - 1), minlength=n)
+    keep = counts > 0
+    return np.sqrt(edges[:-1] * edges[1:])[keep], counts[keep] / counts.sum()
 
 
 def _from_rows(rows: list[tuple[str, dict]], material: dict, source: str) -> Measured:

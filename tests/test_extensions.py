@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 from scipy.optimize import brentq
 
-from demwarp.materials import (EXTENSIONS, ContactLaw, SizeDistribution, time_step_limits,
-                               wall_law_from)
+from demwarp.materials import (EXTENSIONS, ContactLaw, SizeDistribution, stable_time_step,
+                               time_step_limits, wall_law_from)
 from demwarp.model import ModelBuilder, Wall
 from demwarp.simulation import Simulation
 from demwarp.validate import BIG_BOX, MAT, R, _single_sphere, resting_overlap
@@ -160,8 +160,8 @@ def test_widened_size_distribution():
 
 def test_damped_time_step_limit():
     """Low restitution lowers the limit (the damped tangential-rotational mode); above
-    e of about 0.45 the 0.5 T_R bound governs; Simulation(limit_dt=True) lowers a
-    preset's step to it and refuses it otherwise."""
+    e of about 0.45 the 0.5 T_R bound governs; Simulation refuses a step above it and
+    stable_time_step lowers one to it (to a divisor of a sampling period if asked)."""
     lim = {e: time_step_limits(0.35e-3, MAT, restitution=e) for e in (0.1, 0.3, 0.5, 0.9)}
     assert lim[0.1].limit < lim[0.3].limit < lim[0.5].limit <= 0.5 * lim[0.5].rayleigh
     assert lim[0.9].limit == pytest.approx(min(0.5 * lim[0.9].rayleigh, 0.3 * lim[0.9].contact))
@@ -173,6 +173,8 @@ def test_damped_time_step_limit():
     dt = 0.4 * lim[0.1].rayleigh
     with pytest.raises(ValueError, match="damped mode"):
         Simulation(model, dt=dt)
-    assert Simulation(model, dt=dt, limit_dt=True).dt == pytest.approx(lim[0.1].limit)
-    sim = Simulation(model, dt=dt, limit_dt=1e-2)
-    assert sim.dt <= lim[0.1].limit and (1e-2 / sim.dt) == pytest.approx(round(1e-2 / sim.dt))
+    sim = Simulation(model, dt=stable_time_step(lim[0.1], dt))
+    assert sim.dt == pytest.approx(lim[0.1].limit)
+    step = stable_time_step(lim[0.1], dt, period=1e-2)
+    assert step <= lim[0.1].limit and (1e-2 / step) == pytest.approx(round(1e-2 / step))
+    assert stable_time_step(lim[0.9], 1e-7, period=1e-2) == 1e-7  # unchanged when stable

@@ -34,7 +34,8 @@ from pathlib import Path
 import numpy as np
 
 from demwarp.materials import (EXTENSIONS, ContactLaw, Material, SizeDistribution,
-                               finite_number, time_step_limits, wall_law_from)
+                               finite_number, stable_time_step, time_step_limits,
+                               wall_law_from)
 
 PARAMETER_NAMES = ("restitution", "mu_s", "mu_r", "ced")
 DEFAULT_PARAMETERS = {"restitution": 0.5, "mu_s": 0.5, "mu_r": 0.1, "ced": 0.0}
@@ -105,16 +106,9 @@ def time_step_of(preset: "Preset", params: dict, period: float | None = None) ->
     :class:`demwarp.materials.TimeStepLimits`) is below it, and then to a whole fraction
     of ``period`` if given (a sampling period the steps must divide)."""
     law = contact_law(params)
-    sizes = particle_sizes(preset, params)
-    e = law.restitution / (1.0 + law.restitution_slope)
-    dt = preset.dt
-    limit = time_step_limits(0.5 * sizes.d_min, preset.material, 1.0, e).limit
-    if dt is None or dt > limit:
-        dt = limit if dt is not None else time_step_limits(
-            0.5 * sizes.d_min, preset.material, 1.0, e).default
-        if period is not None:
-            dt = period / math.ceil(period / dt * (1.0 + 1e-12))
-    return float(dt)
+    limits = time_step_limits(0.5 * particle_sizes(preset, params).d_min, preset.material,
+                              1.0, law.restitution_at(1.0))
+    return stable_time_step(limits, preset.dt, period)
 
 
 def split_by_time_step(run, preset: "Preset", sets, seeds, period=None, **kwargs):
@@ -412,7 +406,7 @@ def pour_tube(counts, sizes: SizeDistribution, material: Material, laws, seeds, 
                            Wall.cylinder([0, 0, 0], [0, 0, 1], tube_radius, top, name="tube")],
                     box=([-2 * tube_radius, -2 * tube_radius, -0.01],
                          [2 * tube_radius, 2 * tube_radius, top]))
-    sim = Simulation(b.finalize(), dt=dt, device=device, limit_dt=True)
+    sim = Simulation(b.finalize(), dt=dt, device=device)
     rest = settle_until_rest(sim, threshold, time_limit, check_s=check_s, min_time=min_time)
     return sim, rest
 

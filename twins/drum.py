@@ -196,15 +196,7 @@ def _make_presets() -> dict:
         sizes=scaled_distribution(ref, 4.5), dt=4.5e-5, fill_max_s=1.5,
         spinup_window_s=0.1, spinup_block=4, spinup_angle_tol_deg=1.5,
         spinup_energy_tol=0.1, spinup_max_s=2.5, n_images=6, image_interval_s=0.15)
-    micro = paper.with_(
-        name="micro", note="diameters x6 (D43 6.6 mm, about 180 particles, three "
-        "across the depth), dt x6, 4 images 0.1 s apart, spin-up windows 0.1 s in blocks "
-        "of 3 up to 1.5 s: for the discrepancy workflow's tests (a speed in a few seconds "
-        "on one CPU core); a coarse bed whose measures are trends only",
-        sizes=scaled_distribution(ref, 6.0), dt=6.0e-5, fill_max_s=1.0,
-        spinup_window_s=0.1, spinup_block=3, spinup_angle_tol_deg=2.0,
-        spinup_energy_tol=0.15, spinup_max_s=1.5, n_images=4, image_interval_s=0.1)
-    return {p.name: p for p in (paper, small, tiny, micro)}
+    return {p.name: p for p in (paper, small, tiny)}
 
 
 PRESETS = _make_presets()
@@ -432,8 +424,7 @@ def _pour_and_cut(sets, seeds, preset: DrumPreset, device):
         b.add_world(x, 0.5 * d, material=preset.material, law=C.contact_law(params),
                     wall_law=C.wall_law(params),
                     walls=drum_walls(0.0, margin=sizes.d_max), box=_sink_box())
-    sim = Simulation(b.finalize(), dt=C.time_step_of(preset, sets[0]), device=device,
-                     limit_dt=True)
+    sim = Simulation(b.finalize(), dt=C.time_step_of(preset, sets[0]), device=device)
     rest = C.settle_until_rest(sim, preset.rest_energy(), preset.fill_max_s,
                                check_s=preset.check_s, min_time=preset.fill_min_s)
     at_rest, rest_time = rest.at_rest, rest.time_s
@@ -632,8 +623,7 @@ def run_drum_batch(parameter_sets, rpm=DEFAULT_RPM, preset="tiny", seeds=0, *, d
                         wall_law=C.wall_law(params),
                         walls=drum_walls(v, margin=2.0 * float(r.max())), box=_sink_box(),
                         wall_overlap=0.25)  # a settled, loaded bed: its overlaps are real
-    sim = Simulation(b.finalize(), dt=C.time_step_of(p, sets[0]), device=device,
-                     limit_dt=True)
+    sim = Simulation(b.finalize(), dt=C.time_step_of(p, sets[0]), device=device)
     cam = _Camera(sim, p)
     steady, steady_at, hist = _spin_up(sim, p)
     t_spin = sim.time

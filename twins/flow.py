@@ -262,7 +262,7 @@ def run_flow_batch(parameter_sets, preset="tiny", seeds=0, *, orifices=None, dev
     t0 = time.perf_counter()
     model, fill_mass = build_flow_model(sets, preset, seeds, orif)
     sim = Simulation(model, dt=C.time_step_of(preset, sets[0], 1.0 / preset.sample_hz),
-                     device=device, limit_dt=1.0 / preset.sample_hz)
+                     device=device)
     sample = _commensurate(preset, sim.dt)
     nw = model.n_worlds
     say = progress or (lambda msg: None)

@@ -198,7 +198,7 @@ def run_heap_batch(parameter_sets, preset="tiny", seeds=0, *, device=None,
         preset = preset.with_(**changes)
     t0 = time.perf_counter()
     model, fill_mass = build_heap_model(sets, preset, seeds)
-    sim = Simulation(model, dt=C.time_step_of(preset, sets[0]), device=device, limit_dt=True)
+    sim = Simulation(model, dt=C.time_step_of(preset, sets[0]), device=device)
     nw = model.n_worlds
     thr = preset.rest_energy()
     say = progress or (lambda msg: None)

@@ -64,18 +64,13 @@ def angle_with_variants(path: Path) -> tuple[float, float]:
     return float(best), max(spread, 0.5)
 
 
-def psd_classes(csv_path: Path, n=8):
-    from studies.measured import read_psd
+def size_classes(csv_path: Path):
+    """The Solidsizer file's 8 classes [um] with number fractions, D[4,3] [mm], count."""
+    from studies.measured import d43_of, psd_classes, read_psd
 
     d = read_psd(csv_path)
-    lo, hi = np.quantile(d, [0.02, 0.98])
-    edges = np.geomspace(lo, hi, n + 1)
-    idx = np.clip(np.searchsorted(edges, d) - 1, 0, n - 1)
-    counts = np.bincount(idx, minlength=n)
-    mids = np.sqrt(edges[:-1] * edges[1:])
-    keep = counts > 0
-    d43 = float((d**4).sum() / (d**3).sum())
-    return mids[keep] * 1e6, counts[keep] / counts.sum(), d43 * 1e3, len(d)
+    mids, frac = psd_classes(d)
+    return mids * 1e6, frac, d43_of(d) * 1e3, len(d)
 
 
 def main(argv=None):
@@ -85,7 +80,7 @@ def main(argv=None):
     p.add_argument("--out", default=str(Path(__file__).resolve().parent))
     a = p.parse_args(argv)
     data = Path(a.data)
-    um, frac, d43, n = psd_classes(data / "solidsizer_mcc_psd.csv")
+    um, frac, d43, n = size_classes(data / "solidsizer_mcc_psd.csv")
     lines = ["# MCC (microcrystalline cellulose) in the GranuDrum, derived by",
              "# examples/mcc/measure_images.py from the images and size file of",
              "# ../shared/data/mcc (UoB Positron Imaging Centre, GPL-3.0; see its SOURCES.md).",
