@@ -3,11 +3,11 @@
     python benchmarks/study.py [--device cuda] [--preset tiny] [--samples 64] [--twins heap,flow,drum]
 
 For each twin it times one batch (the twin's batch function, as the study runner calls
-it) and prints samples per second, particle-steps per second (sum over worlds of
-particles x steps, divided by the wall time), and the projected time of the full
-paper-preset jenkins2024 study (756 samples for the heap and the flow twin, 756 x 3 speeds
-for the drum) at that particle-step rate, from each twin's paper-preset cost per sample
-(``PAPER_COST``).
+it) once every kernel is compiled, and prints samples per second, particle-steps per
+second (sum over worlds of particles x steps, divided by the wall time), and the
+projected time of the full paper-preset jenkins2024 study (756 samples for the heap and
+the flow twin, 756 x 3 speeds for the drum) at that particle-step rate, from each twin's
+paper-preset cost per sample (``PAPER_COST``).
 """
 
 from __future__ import annotations
@@ -50,10 +50,10 @@ def run_twin(twin: str, preset: str, n: int, device: str):
         from twins.drum import run_drum_batch as fn
         recs = fn(sets, rpm=list(spec.conditions["rpm"]), preset=preset, seeds=0, device=device)
     wall = time.perf_counter() - t0
-    dt = recs[0].get("dt_s") or _preset_dt(twin, preset)
     worlds = {"heap": 1, "flow": len(spec.conditions.get("orifice_mm", [1])),
               "drum": len(spec.conditions.get("rpm", [1]))}[twin]
-    psteps = float(sum(r["n_particles"] * worlds for r in recs)) * recs[0]["simulated_s"] / dt
+    psteps = sum(r["n_particles"] * worlds * r["simulated_s"]
+                 / (r.get("dt_s") or _preset_dt(twin, preset)) for r in recs)
     rate = psteps / wall
     ok = sum(r.get("status") == "ok" for r in recs)
     return dict(twin=twin, preset=preset, device=str(recs[0]["device"]), samples=n,
@@ -76,6 +76,15 @@ def main(argv=None):
     p.add_argument("--twins", default="heap,flow,drum")
     p.add_argument("--json", action="store_true")
     a = p.parse_args(argv)
+    import importlib
+
+    import warp as wp
+
+    for twin in a.twins.split(","):
+        importlib.import_module(f"twins.{twin}")
+    t0 = time.perf_counter()
+    wp.force_load(device=a.device)  # compile every kernel first: the timings exclude it
+    print(f"kernels loaded (compiled or from the cache) in {time.perf_counter() - t0:.1f} s")
     rows = []
     for twin in a.twins.split(","):
         rows.append(run_twin(twin, a.preset, a.samples, a.device))

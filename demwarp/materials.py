@@ -350,12 +350,24 @@ def time_step_limits(radius_min: float, material: Material, impact_speed: float 
 
 
 def stable_time_step(limits: TimeStepLimits, requested: float | None = None,
-                     period: float | None = None) -> float:
-    """The step to run at: ``requested`` (None: ``limits.default``) lowered to
-    ``limits.limit`` where it is above it; a step that had to change is then rounded down
-    to divide ``period`` [s] (a sampling period) a whole number of times."""
-    dt = limits.default if requested is None else min(float(requested), limits.limit)
-    if period is not None and dt != requested:
+                     period: float | None = None, rung: float = 0.9) -> float:
+    """The step to run at: ``requested`` (None: ``limits.default``) where it is within
+    ``limits.limit``, else lowered to the first rung of the ladder requested x rung^k
+    (k = 1, 2, ...) below the limit, and then rounded down to divide ``period`` [s] (a
+    sampling period) a whole number of times.  The ladder loses at most 1 - rung of the
+    speed and makes parameter sets whose limits differ a little (a continuous design over
+    restitution) share a step, so that they can share one batched simulation."""
+    if requested is None:
+        return limits.default
+    dt = float(requested)
+    if dt <= limits.limit:
+        return dt
+    _check(0.0 < rung < 1.0, f"rung must be in (0, 1), got {rung!r}")
+    k = math.ceil(math.log(limits.limit / dt) / math.log(rung) - 1e-9)
+    dt *= rung**k
+    if dt > limits.limit:
+        dt *= rung
+    if period is not None:
         dt = period / math.ceil(period / dt * (1.0 + 1e-12))
     return dt
 

@@ -470,6 +470,10 @@ def calibrate(measured: Measured, forward: TwinForward, free=("restitution", "mu
         if not hi > lo:
             raise ValueError(f"bounds of {k} must have lo < hi, got {(lo, hi)}")
     use = np.ones(len(measured), bool) if use is None else np.asarray(use, bool)
+    for i, lab in enumerate(measured.labels()):
+        if not (math.isfinite(measured.value[i]) and measured.uncertainty[i] > 0):
+            raise ValueError(f"observation {i} ({lab}): value {measured.value[i]!r} and "
+                             f"uncertainty {measured.uncertainty[i]!r} must be finite and > 0")
     n_terms = 1 + len(free) + len(free) * (len(free) + 1) // 2
     n_design = 3 * n_terms if n_design is None else int(n_design)
     X = design_points(b, n_design, seed)
@@ -1053,42 +1057,56 @@ def write_report(measured: Measured, result: dict, out) -> list[Path]:
 # ------------------------------------------------------------------------ synthetic data
 HEAP_MEASURES = ("angle_of_repose_deg", "heap_height_mm", "heap_mass_g")
 NOISE = {"angle_of_repose_deg": 0.5, "heap_height_mm": 0.3, "heap_mass_g": 0.05,
-         "bulk_density_kg_m3": 4.0}
+         "bulk_density_kg_m3": 4.0, "dynamic_angle_deg": 0.5, "cohesive_index": 0.5}
 """Stated size (one standard deviation) of the noise added to each measure."""
+
+
+def instrument_template(instrument: str, condition_values, measures=None) -> Measured:
+    """Observations of ``instrument`` (every measure of :data:`MEASURES`, or ``measures``)
+    at each of ``condition_values`` of its condition; values still zero."""
+    table = MEASURES[instrument]
+    names = list(measures or table)
+    rows = [(m, float(v)) for v in condition_values for m in names]
+    n = len(rows)
+    return Measured(
+        instrument=np.array([instrument] * n), measure=np.array([m for m, _ in rows]),
+        condition=np.array([table[m][1] for m, _ in rows]),
+        condition_value=np.array([v for _, v in rows]), value=np.zeros(n),
+        uncertainty=np.ones(n), units=np.array([table[m][0] for m, _ in rows]),
+        series=np.array([""] * n), source="synthetic")
 
 
 def heap_template(speeds=(40.0, 80.0)) -> Measured:
     """Heap observations at each lift speed [mm/s] (angle, height, mass on the support)
     and the fill's bulk density once (at the first speed); values still zero."""
-    rows = [(m, v) for v in speeds for m in HEAP_MEASURES]
-    rows.append(("bulk_density_kg_m3", speeds[0]))
-    n = len(rows)
-    return Measured(
-        instrument=np.array(["heap"] * n), measure=np.array([m for m, _ in rows]),
-        condition=np.array(["lift_mm_s"] * n), condition_value=np.array([v for _, v in rows]),
-        value=np.zeros(n), uncertainty=np.ones(n),
-        units=np.array([MEASURES["heap"][m][0] for m, _ in rows]), series=np.array([""] * n),
-        source="synthetic")
+    return (instrument_template("heap", speeds, HEAP_MEASURES)
+            + instrument_template("heap", speeds[:1], ["bulk_density_kg_m3"]))
 
 
 def synthetic_measured(truth: dict, *, preset="micro", seeds=(100, 101, 102), noise_seed=0,
-                  template=None, cache=None) -> Measured:
+                       template=None, cache=None, device=None) -> Measured:
     """The twin at ``truth`` (base parameters and any hidden extension), the mean of
     ``seeds`` plus Gaussian noise of :data:`NOISE`; the stated uncertainty combines the
     noise and the truth's own seed-to-seed spread of the mean (pooled per measure)."""
     m = template or heap_template()
-    fwd = TwinForward(m, preset, fixed=truth, cache=cache)
+    fwd = TwinForward(m, preset, fixed=truth, cache=cache, device=device)
     Y = fwd([{}], list(seeds))[0]
+    n_ok = np.isfinite(Y).sum(axis=0)
+    if np.any(n_ok < 2):
+        bad = [lab for lab, k in zip(m.labels(), n_ok) if k < 2]
+        raise ValueError(f"the truth {truth} gives fewer than 2 measurable seeds of "
+                         f"{len(seeds)} for: {'; '.join(bad)}")
     rng = np.random.default_rng(noise_seed)
     noise = np.array([NOISE[k] for k in m.measure])
-    var = np.var(Y, axis=0, ddof=1)
+    var = np.nanvar(Y, axis=0, ddof=1)
     spread = np.zeros(len(m))
     for meas in set(m.measure.tolist()):
         g = m.measure == meas
         spread[g] = np.sqrt(np.mean(var[g]))
     out = m.select(np.ones(len(m), bool))
-    out.value = Y.mean(axis=0) + rng.normal(0.0, noise)
-    out.uncertainty = np.sqrt(noise**2 + spread**2 / len(seeds))
-    out.source = f"synthetic: {preset} heap twin at {truth}, seeds {list(seeds)}"
+    out.value = np.nanmean(Y, axis=0) + rng.normal(0.0, noise)
+    out.uncertainty = np.sqrt(noise**2 + spread**2 / n_ok)
+    out.source = (f"synthetic: {' + '.join(sorted(fwd.modules))} twin ({preset}) at {truth}, "
+                  f"seeds {list(seeds)}")
     return out
 

@@ -97,6 +97,13 @@ class Measured:
         return Measured(*(getattr(self, k)[m] for k in _ARRAYS), material=dict(self.material),
                         source=self.source)
 
+    def __add__(self, other: "Measured") -> "Measured":
+        """Both sets of observations (this one's first); material facts merged, this
+        one's winning where both give one."""
+        return Measured(*(np.concatenate([getattr(self, k), getattr(other, k)]) for k in _ARRAYS),
+                        material={**other.material, **self.material},
+                        source=" + ".join(x for x in (self.source, other.source) if x))
+
     def labels(self) -> list[str]:
         """A short label per observation, e.g. ``drum dynamic_angle_deg rpm=30``."""
         out = []

@@ -152,6 +152,13 @@ def test_series_discrepancy_is_model_free():
         -10.0 / np.hypot(two.uncertainty[0], two.uncertainty[2]))
 
 
+def test_unmeasurable_observation_is_refused():
+    m, fwd = analytic_case({})
+    m.value[3] = np.nan
+    with pytest.raises(ValueError, match=r"observation 3 \(drum cohesive_index rpm=20\)"):
+        D.calibrate(m, fwd, ["mu_r"], n_rep=2)
+
+
 def test_holdout_parsing():
     m = drum_template()
     assert D.default_holdout(m).sum() == 2  # the highest rpm, both measures
@@ -185,8 +192,10 @@ def test_twin_hidden_extension_is_detected(hidden, ced, name, heap_cache, tmp_pa
     (angle, height, mass on the support, bulk density) leave wall friction, rolling
     damping and cohesion range nearly collinear once mu_r has absorbed its share (in the
     cohesion-range case wall friction ranks first: Delta BIC -22.9 against -19.4, and its
-    refit ends at its bound); naming the mechanism needs a second instrument (see
-    test_analytic_hidden_mechanism_is_named for the ranking itself)."""
+    refit ends at its bound); naming the mechanism needs a second instrument, whose cost
+    is beyond this suite's budget on two CPU cores: benchmarks/hidden_mechanisms.py runs
+    the same cases with the drum twin added (see test_analytic_hidden_mechanism_is_named
+    for the ranking itself)."""
     fixed = dict(D.DEFAULT_FIXED, ced=ced)
     m = D.synthetic_measured(dict(fixed, mu_r=0.15, **hidden), cache=heap_cache / "truth")
     assert np.all(np.isfinite(m.value))

@@ -161,7 +161,8 @@ def test_widened_size_distribution():
 def test_damped_time_step_limit():
     """Low restitution lowers the limit (the damped tangential-rotational mode); above
     e of about 0.45 the 0.5 T_R bound governs; Simulation refuses a step above it and
-    stable_time_step lowers one to it (to a divisor of a sampling period if asked)."""
+    stable_time_step lowers one below it on the ladder dt 0.9^k (then to a divisor of a
+    sampling period if asked)."""
     lim = {e: time_step_limits(0.35e-3, MAT, restitution=e) for e in (0.1, 0.3, 0.5, 0.9)}
     assert lim[0.1].limit < lim[0.3].limit < lim[0.5].limit <= 0.5 * lim[0.5].rayleigh
     assert lim[0.9].limit == pytest.approx(min(0.5 * lim[0.9].rayleigh, 0.3 * lim[0.9].contact))
@@ -174,7 +175,10 @@ def test_damped_time_step_limit():
     with pytest.raises(ValueError, match="damped mode"):
         Simulation(model, dt=dt)
     sim = Simulation(model, dt=stable_time_step(lim[0.1], dt))
-    assert sim.dt == pytest.approx(lim[0.1].limit)
+    assert 0.9 * lim[0.1].limit < sim.dt <= lim[0.1].limit  # the first rung of 0.9^k below
+    near = [stable_time_step(time_step_limits(0.35e-3, MAT, restitution=e), dt)
+            for e in (0.10, 0.11, 0.12)]
+    assert len(set(near)) == 1  # nearby limits share a rung, hence a batched simulation
     step = stable_time_step(lim[0.1], dt, period=1e-2)
     assert step <= lim[0.1].limit and (1e-2 / step) == pytest.approx(round(1e-2 / step))
     assert stable_time_step(lim[0.9], 1e-7, period=1e-2) == 1e-7  # unchanged when stable
