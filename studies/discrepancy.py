@@ -593,6 +593,10 @@ def _loco(measured, use, Jw, rw, extra=None):
     return float(np.sqrt(np.mean(e * e)))
 
 
+def _sigmas(x) -> str:
+    return f"{x:.2f} sigma" if np.isfinite(x) else "n/a (too few conditions left to fit)"
+
+
 def rank_candidates(measured: Measured, cal: Calibration, S: np.ndarray,
                     candidates=CANDIDATES, alpha=0.01) -> tuple[list[dict], dict | None]:
     """Evidence per candidate (module doc, step 3) and the chosen one (or None)."""
@@ -642,7 +646,7 @@ def rank_candidates(measured: Measured, cal: Calibration, S: np.ndarray,
         r["evidence"] = (f"explains {100 * r['explained_share']:.0f}% of the residual the base "
                          f"parameters cannot absorb; refit Delta chi2 {r['delta_chi2']:+.1f}, "
                          f"Delta BIC {r['delta_bic']:+.1f}; leave-one-condition-out error "
-                         f"{r['loco_error']:.2f} (base {r['loco_error_base']:.2f}) sigma")
+                         f"{_sigmas(r['loco_error'])} (base {_sigmas(r['loco_error_base'])})")
     best = rows[0] if rows else None
     if best is not None:  # mechanisms these data cannot tell apart from the best
         best["ambiguous_with"] = [r["name"] for r in rows[1:]
@@ -653,6 +657,18 @@ def rank_candidates(measured: Measured, cal: Calibration, S: np.ndarray,
             best["loco_error"] < best["loco_error_base"]:
         chosen = best
     return rows, chosen
+
+
+def _untestable(rows, base: Calibration) -> str:
+    """The reason a candidate with strong Delta BIC was still not chosen, when it is that
+    no condition can be left out to test it."""
+    if not rows or rows[0]["delta_bic"] >= -6.0 or np.isfinite(rows[0]["loco_error"]):
+        return ""
+    n = int(base.use.sum())
+    return (f"; {rows[0]['name']} would absorb it (Delta BIC {rows[0]['delta_bic']:+.1f}), but "
+            f"{n} calibration observations and {len(base.free)} free base parameters leave "
+            "no condition to test it on when one is left out: add conditions, or fix a base "
+            "parameter")
 
 
 # ------------------------------------------------------------------------ extension
@@ -856,7 +872,7 @@ def diagnose(measured: Measured, forward: TwinForward, *, free=("restitution", "
                           f"noise (p = {base.p_value:.2g})" if base.p_value >= alpha else
                           "no extension warranted: the base model misfits (p = "
                           f"{base.p_value:.2g}) but no candidate explains it with strong "
-                          "evidence")),
+                          "evidence" + _untestable(rows, base))),
         "extended": calibration_summary(ext) if chosen is not None else None,
         "chi2_per_dof_extended": ext.chi2_per_dof, "p_value_extended": ext.p_value,
         "residuals_extended": residual_table(measured, ext),
@@ -892,8 +908,23 @@ def calibration_summary(cal: Calibration) -> dict:
 
 # ------------------------------------------------------------------------ outputs
 def public(result: dict) -> dict:
-    """The JSON-able part of a :func:`diagnose` result."""
-    return {k: v for k, v in result.items() if not k.startswith("_")}
+    """The JSON-able part of a :func:`diagnose` result; a value that is not a finite number
+    (a leave-one-out error with too few conditions) becomes null, so that strict JSON
+    readers accept it."""
+    def clean(v):
+        if isinstance(v, dict):
+            return {k: clean(x) for k, x in v.items()}
+        if isinstance(v, (list, tuple)):
+            return [clean(x) for x in v]
+        if isinstance(v, (float, np.floating)):
+            return float(v) if math.isfinite(v) else None
+        if isinstance(v, np.integer):
+            return int(v)
+        if isinstance(v, np.ndarray):
+            return clean(v.tolist())
+        return v
+
+    return {k: clean(v) for k, v in result.items() if not k.startswith("_")}
 
 
 def calibration_dataset(measured: Measured, cal: Calibration):
@@ -1035,7 +1066,8 @@ def write_report(measured: Measured, result: dict, out) -> list[Path]:
                         "evidence"],
                        [(c["rank"], c["name"], c["parameter"],
                          f"{c['value']:.4g} +- {c['stderr']:.2g}", f"{c['delta_bic']:+.1f}",
-                         f"{c['loco_error']:.2f}", c["evidence"])
+                         f"{c['loco_error']:.2f}" if np.isfinite(c["loco_error"]) else "n/a",
+                         c["evidence"])
                         for c in result["candidates"]])
     lines += ["", "## Gain", "",
               "| | base | extended |", "|---|---|---|",

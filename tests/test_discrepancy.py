@@ -118,6 +118,7 @@ def test_analytic_hidden_mechanism_is_named(hidden, name):
     if name is None:
         assert "no extension warranted" in res["verdict"]
         return
+    json.dumps(D.public(res), allow_nan=False)  # the --json output is strict JSON
     assert res["p_value_base"] < 0.01
     assert res["candidates"][0]["name"] == name
     assert res["p_value_extended"] > 0.01
@@ -150,6 +151,19 @@ def test_series_discrepancy_is_model_free():
     res = D.series_discrepancy(two)
     assert not res["consistent"] and res["pairs"][0]["z"] == pytest.approx(
         -10.0 / np.hypot(two.uncertainty[0], two.uncertainty[2]))
+
+
+def test_an_extension_that_cannot_be_tested_is_not_chosen():
+    """Three conditions and two free base parameters: an extension fits them exactly, no
+    condition can be left out to test it, and the verdict says so instead of choosing."""
+    m, _ = analytic_case({"air_drag": 30.0})
+    m = m.select((m.measure == "dynamic_angle_deg") & np.isin(m.condition_value, [10, 40, 60]))
+    res = D.diagnose(m, AnalyticForward(m, D.DEFAULT_FIXED), free=["mu_r", "mu_s"], n_rep=3,
+                     holdout=np.zeros(len(m), bool))
+    assert res["chosen"] is None and res["p_value_base"] < 0.01
+    assert "leave no condition to test it" in res["verdict"]
+    assert json.loads(json.dumps(D.public(res), allow_nan=False))["candidates"][0][
+        "loco_error"] is None
 
 
 def test_unmeasurable_observation_is_refused():
