@@ -119,6 +119,11 @@ def _study(argv) -> int:
     r.add_argument("--gpus", type=int, default=None,
                    help="run on a local Dask cluster of one worker per GPU (this many; 0: "
                         "every GPU Warp sees), worker i on cuda:i")
+    r.add_argument("--slurm", type=int, default=None, metavar="JOBS",
+                   help="submit JOBS SLURM jobs of one GPU each (dask-jobqueue) and run on them")
+    r.add_argument("--slurm-directive", action="append", default=[], metavar="OPTION",
+                   help="an extra #SBATCH option for --slurm, e.g. --partition=gpu (repeatable)")
+    r.add_argument("--walltime", default="04:00:00", help="each SLURM job's time limit")
     r.add_argument("--limit", type=int, default=None, help="run only the first N samples")
     r.add_argument("--device", default=None)
     r.add_argument("--batch-size", type=int, default=None, help="samples per simulation")
@@ -150,7 +155,16 @@ def _study(argv) -> int:
         out = Path(args.out or Path("runs") / args.name)
         scheduler, cluster = args.scheduler, None
         device = args.device
-        if args.gpus is not None and not scheduler:
+        if args.slurm and not scheduler:
+            from dask.distributed import Client
+
+            from .runner import slurm_gpu_cluster
+
+            cluster = slurm_gpu_cluster(args.slurm, walltime=args.walltime,
+                                        directives=args.slurm_directive)
+            scheduler = Client(cluster)
+            device = device or "cuda"
+        elif args.gpus is not None and not scheduler:
             from dask.distributed import Client
 
             from .runner import PER_WORKER_GPU, local_gpu_cluster

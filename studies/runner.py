@@ -244,6 +244,30 @@ def local_gpu_cluster(n_gpus: int | None = None):
                         dashboard_address=None)
 
 
+def slurm_gpu_cluster(n_jobs: int, *, walltime: str = "04:00:00", memory: str = "16GB",
+                      cpus: int = 4, directives=(), scale: bool = True):
+    """A dask-jobqueue ``SLURMCluster`` of ``n_jobs`` batch jobs, each one single-threaded
+    worker with one GPU (``#SBATCH --gres=gpu:1``; SLURM makes it that job's ``cuda:0``,
+    so run the study with ``device="cuda"``).  ``directives``: extra ``#SBATCH`` options
+    such as ``"--partition=gpu"`` or ``"--account=proj"``; ``cpus``, ``memory``,
+    ``walltime``: each job's request.  ``scale=False`` builds it without submitting (to
+    inspect ``job_script()``).  Needs ``pip install 'demwarp[slurm]'``."""
+    if int(n_jobs) < 1:
+        raise ValueError(f"need at least one SLURM job, got {n_jobs!r}")
+    try:
+        from dask_jobqueue import SLURMCluster
+    except ImportError as e:
+        raise RuntimeError("a SLURM cluster needs dask-jobqueue: "
+                           "pip install 'demwarp[slurm]'") from e
+    cluster = SLURMCluster(cores=1, processes=1, job_cpu=int(cpus), memory=memory,
+                           walltime=walltime,
+                           job_extra_directives=["--gres=gpu:1", *directives],
+                           scheduler_options={"dashboard_address": None})
+    if scale:
+        cluster.scale(jobs=int(n_jobs))
+    return cluster
+
+
 def run_batch(twin: str, preset: str, idx, X, names, seeds, conditions: dict,
               device: str | None = None) -> xr.Dataset:
     """Run samples ``idx`` (rows of X) as worlds of one simulation; if that fails, run

@@ -113,6 +113,25 @@ def test_one_worker_per_gpu_names_its_device():
         runner.local_gpu_cluster(0)
 
 
+def test_slurm_cluster_asks_one_gpu_per_job():
+    """The SLURM path (dask-jobqueue) builds a job of one single-threaded worker with one
+    GPU and the user's extra directives; nothing is submitted (no SLURM here)."""
+    pytest.importorskip("dask_jobqueue")
+    from studies.runner import slurm_gpu_cluster
+
+    with pytest.raises(ValueError, match="at least one SLURM job"):
+        slurm_gpu_cluster(0)
+    cluster = slurm_gpu_cluster(2, directives=["--partition=gpu"], walltime="01:30:00",
+                                scale=False)
+    try:
+        script = cluster.job_script()
+    finally:
+        cluster.close()
+    for line in ("#SBATCH --gres=gpu:1", "#SBATCH --partition=gpu", "#SBATCH -t 01:30:00",
+                 "--nthreads 1"):
+        assert line in script, script
+
+
 def test_analyze_and_report(fake, tmp_path):
     small = tmp_path / "small"
     runner.run_study(spec(n=40), small, batch_size=40, progress=False)
