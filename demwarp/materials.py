@@ -363,9 +363,7 @@ def stable_time_step(limits: TimeStepLimits, requested: float | None = None,
     if dt <= limits.limit:
         return dt
     _check(0.0 < rung < 1.0, f"rung must be in (0, 1), got {rung!r}")
-    k = math.ceil(math.log(limits.limit / dt) / math.log(rung) - 1e-9)
-    dt *= rung**k
-    if dt > limits.limit:
+    while dt > limits.limit:
         dt *= rung
     if period is not None:
         dt = period / math.ceil(period / dt * (1.0 + 1e-12))

@@ -470,10 +470,12 @@ def calibrate(measured: Measured, forward: TwinForward, free=("restitution", "mu
         if not hi > lo:
             raise ValueError(f"bounds of {k} must have lo < hi, got {(lo, hi)}")
     use = np.ones(len(measured), bool) if use is None else np.asarray(use, bool)
-    for i, lab in enumerate(measured.labels()):
-        if not (math.isfinite(measured.value[i]) and measured.uncertainty[i] > 0):
-            raise ValueError(f"observation {i} ({lab}): value {measured.value[i]!r} and "
-                             f"uncertainty {measured.uncertainty[i]!r} must be finite and > 0")
+    bad = np.flatnonzero(~(np.isfinite(measured.value) & (measured.uncertainty > 0)))
+    if bad.size:
+        i = int(bad[0])
+        raise ValueError(f"observation {i} ({measured.labels()[i]}): value "
+                         f"{measured.value[i]!r} and uncertainty {measured.uncertainty[i]!r} "
+                         "must be finite and > 0")
     n_terms = 1 + len(free) + len(free) * (len(free) + 1) // 2
     n_design = 3 * n_terms if n_design is None else int(n_design)
     X = design_points(b, n_design, seed)
@@ -593,6 +595,10 @@ def _loco(measured, use, Jw, rw, extra=None):
     return float(np.sqrt(np.mean(e * e)))
 
 
+STRONG_DELTA_BIC = -6.0
+"""Delta BIC below which a candidate's evidence counts as strong (Kass and Raftery)."""
+
+
 def _sigmas(x) -> str:
     return f"{x:.2f} sigma" if np.isfinite(x) else "n/a (too few conditions left to fit)"
 
@@ -651,9 +657,9 @@ def rank_candidates(measured: Measured, cal: Calibration, S: np.ndarray,
     if best is not None:  # mechanisms these data cannot tell apart from the best
         best["ambiguous_with"] = [r["name"] for r in rows[1:]
                                   if r["delta_bic"] - best["delta_bic"] < 2.0
-                                  and r["delta_bic"] < -6.0]
+                                  and r["delta_bic"] < STRONG_DELTA_BIC]
     chosen = None
-    if best is not None and p_base < alpha and best["delta_bic"] < -6.0 and \
+    if best is not None and p_base < alpha and best["delta_bic"] < STRONG_DELTA_BIC and \
             best["loco_error"] < best["loco_error_base"]:
         chosen = best
     return rows, chosen
@@ -662,7 +668,8 @@ def rank_candidates(measured: Measured, cal: Calibration, S: np.ndarray,
 def _untestable(rows, base: Calibration) -> str:
     """The reason a candidate with strong Delta BIC was still not chosen, when it is that
     no condition can be left out to test it."""
-    if not rows or rows[0]["delta_bic"] >= -6.0 or np.isfinite(rows[0]["loco_error"]):
+    if not rows or rows[0]["delta_bic"] >= STRONG_DELTA_BIC or \
+            np.isfinite(rows[0]["loco_error"]):
         return ""
     n = int(base.use.sum())
     return (f"; {rows[0]['name']} would absorb it (Delta BIC {rows[0]['delta_bic']:+.1f}), but "
