@@ -30,10 +30,11 @@ CASES = {
     "cohesion_range": ({"cohesion_range": 0.03}, 5000.0, "cohesion range"),
     "rolling_damping": ({"rolling_damping": 0.5}, 0.0, "EPSD rolling damping"),
     "wall_friction": ({"wall_friction": 0.4}, 0.0, "wall friction"),
-    "wall_ced": ({"wall_ced": 3.0e4}, 0.0, "wall cohesion"),
+    "wall_ced": ({"wall_ced": 1.5e4}, 0.0, "wall cohesion"),
+    "psd_width": ({"psd_width": 1.8}, 0.0, "size distribution width"),
     "null": ({}, 0.0, None),
 }
-PRESETS = {"heap": "micro", "drum": "tiny"}
+PRESETS = {"heap": "micro", "drum": "tiny-long"}
 
 
 def template():

@@ -214,6 +214,8 @@ def test_presets():
         # dt keeps the paper's fraction of the smallest particle's Rayleigh time
         assert p.dt / p.sizes.d_min == pytest.approx(paper.dt / paper.sizes.d_min, rel=1e-6)
     assert D.get_preset(tiny) is tiny
+    long = D.get_preset("tiny-long")  # tiny with a longer record, nothing else changed
+    assert long.changes(tiny) == {"n_images": [6, 24]}
     n_tiny = 0.6 * 50e-6 / tiny.sizes.mean_volume()
     assert 300 < n_tiny < 600
     assert D.pour_count(tiny.sizes) > n_tiny

@@ -72,6 +72,10 @@ Presets (:data:`PRESETS`; geometry, 50 mL fill and procedure are the same for al
   the poured bed is loose near the walls (solid fraction about 0.47 against about 0.6 for
   fine powders) and 6 images are few for a standard deviation; cohesion acts somewhat more
   weakly (the SJKR Bond number of a resting contact scales as d^(-1/3): x 0.6 of paper's).
+* ``tiny-long``: ``tiny`` with 24 images (3.6 s of record), about twice its cost. The
+  seed-to-seed spread of the dynamic angle (4 seeds, mu_r 0.15, mu_s 0.5, e 0.5) falls
+  from 2.5 to 1.6 deg at 10 rpm and from 2.0 to 0.7 deg at 40 rpm: the preset for
+  comparisons across speeds (calibration, discrepancy) on a GPU.
 
 Every record carries ``preset_changes`` (the fields that differ from ``paper``).
 
@@ -196,7 +200,11 @@ def _make_presets() -> dict:
         sizes=scaled_distribution(ref, 4.5), dt=4.5e-5, fill_max_s=1.5,
         spinup_window_s=0.1, spinup_block=4, spinup_angle_tol_deg=1.5,
         spinup_energy_tol=0.1, spinup_max_s=2.5, n_images=6, image_interval_s=0.15)
-    return {p.name: p for p in (paper, small, tiny)}
+    tiny_long = tiny.with_(
+        name="tiny-long", note="tiny's particles and spin-up, 24 images 0.15 s apart: "
+        "about twice tiny's cost, a dynamic angle repeatable to 0.7-1.6 deg between seeds "
+        "instead of 2.0-2.5 deg", n_images=24)
+    return {p.name: p for p in (paper, small, tiny, tiny_long)}
 
 
 PRESETS = _make_presets()
