@@ -4,16 +4,18 @@
     python benchmarks/hidden_mechanisms.py --summary DIR
 
 "Measured" data come from the twins themselves with one hidden extension switched on
-(GranuHeap at the ``micro`` preset, lift speeds 40 and 80 mm/s, and GranuDrum at ``tiny``,
-10, 25 and 40 rpm; mean of 3 seeds plus the noise of ``studies.discrepancy.NOISE``); the
-workflow then calibrates the base model (mu_r free), ranks the seven candidates and
-refits, holding out lift 80 mm/s and 40 rpm.  The test suite runs the heap-only version
-on the CPU (tests/test_discrepancy.py); heap data alone leave the wall and cohesion
-mechanisms nearly collinear, and the drum's speed dependence is what separates them.
-Each case is one process (run them side by side on one GPU); ``--summary`` tabulates:
-misfit detected, mechanism ranked first, held-out error before and after.  Measured on an
-H200 (benchmarks/RESULTS.md): at these presets the drum's seed spread hides the
-mechanisms, and only the cohesion-range case is detected.
+(GranuHeap at the ``micro`` preset, lift speeds 40 and 80 mm/s, and GranuDrum at
+``tiny-long``, 10, 25 and 40 rpm; mean of 3 seeds plus the noise of
+``studies.discrepancy.NOISE``); the workflow then calibrates the base model (mu_r free),
+ranks the seven candidates and refits, holding out lift 80 mm/s and 40 rpm.  The test
+suite runs the heap-only version on the CPU (tests/test_discrepancy.py); heap data alone
+leave the wall and cohesion mechanisms nearly collinear with mu_r, and the drum's speed
+dependence is what should separate them.  Each case is one process (run them side by
+side on one GPU); ``--summary`` tabulates: misfit detected, mechanism ranked first,
+held-out error before and after.  Measured on an H200 with the drum at ``tiny`` (6
+images; benchmarks/RESULTS.md): its seed spread hid the mechanisms and only the
+cohesion-range case was detected; ``tiny-long`` (24 images) lowers that spread to
+0.7-1.6 deg and has not yet been run here.
 """
 
 from __future__ import annotations
