@@ -15,7 +15,8 @@ side on one GPU); ``--summary`` tabulates: misfit detected, mechanism ranked fir
 held-out error before and after.  Measured on an H200 with the drum at ``tiny`` (6
 images; benchmarks/RESULTS.md): its seed spread hid the mechanisms and only the
 cohesion-range case was detected; ``tiny-long`` (24 images) lowers that spread to
-0.7-1.6 deg and has not yet been run here.
+0.7-1.6 deg, and with it (H100) rolling damping is detected but tied with air drag, while
+cohesion range gets no strong evidence and wall friction 0.4 goes undetected.
 """
 
 from __future__ import annotations
