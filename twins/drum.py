@@ -75,7 +75,8 @@ Presets (:data:`PRESETS`; geometry, 50 mL fill and procedure are the same for al
 * ``tiny-long``: ``tiny`` with 24 images (3.6 s of record), about twice its cost. The
   seed-to-seed spread of the dynamic angle (4 seeds, mu_r 0.15, mu_s 0.5, e 0.5) falls
   from 2.5 to 1.6 deg at 10 rpm and from 2.0 to 0.7 deg at 40 rpm: the preset for
-  comparisons across speeds (calibration, discrepancy) on a GPU.
+  comparisons across speeds (calibration, discrepancy; a diagnosis of one MCC series
+  took 41-68 min on one CPU core).
 
 Every record carries ``preset_changes`` (the fields that differ from ``paper``).
 
