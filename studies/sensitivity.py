@@ -10,11 +10,22 @@ correlative ``Sb`` parts, bootstrap confidence intervals) and deals with its pit
   range: such columns are dropped, reported in the ``dropped`` attribute and warned about;
 - its ``seed`` argument has no effect (the bootstrap draws from numpy's global
   generator): we seed the global generator around the call and restore its state;
-- its first-order fit leaves the solve matrix uninitialised (``np.empty``) when the
-  Gram matrix of a column's B-spline basis has an exactly zero singular value. That
-  happens on coarse grids: a 3-level column (0, 0.5, 1 after rescaling) with m = 4 or
-  m = 6 gives garbage indices (1e150 or NaN). We repeat SALib's own test on every
-  bootstrap subsample before the call and pick another m (see below) or refuse;
+- it decides whether a B-spline Gram matrix ``B^T B`` is singular by an exact-zero test
+  on its singular values, and where it finds one its first-order fit uses a solve
+  matrix it never filled (``np.empty``), giving garbage indices (1e150 or NaN). A
+  column with fewer distinct values than the m + 3 basis functions (a 3-level grid
+  column, for every m) makes the Gram matrix singular by construction; whether its
+  computed singular values come out exactly 0 or at 1e-45 depends on the BLAS build,
+  so the same inputs gave garbage on one machine and good indices on another. We make
+  the outcome certain: during the call SALib's test is applied to the matrix SALib
+  actually solves, ``B^T B + lambdax I``, whose singular values are those of ``B^T B``
+  plus ``lambdax`` (it is symmetric positive semi-definite), so for ``lambdax > 0``
+  SALib always takes its regularised (ridge) solve, on every platform. ``lambdax``
+  must therefore be positive (SALib would also accept 0). On a rank-deficient column
+  the ridge fit determines the component function at the column's levels only, which
+  is all such a design can say; those columns are named in the ``rank_deficient``
+  attribute (numerical rank of ``B`` below m + 3, decided with the tolerance of
+  :func:`_rank_deficient_columns`);
 - ``maxorder=3`` overfits and is not offered; the deprecation warning (``enhanced_hdmr``,
   whose max_order 1 and 3 are broken in 1.6) is silenced.
 
@@ -31,10 +42,8 @@ from 2000 scrambled Sobol points (``designs.sobol``, seed 1; bootstrap seed 0):
 
 m = 2 and 3 cannot follow sin^2 (two bumps over the range); above 4 nothing improves
 while the spurious S23 grows (overfitting); a Latin hypercube gives the same picture
-(m = 4: 0.304, 0.444, 0.006, 0.248). With ``m=None`` (the default) m = 4 is used
-unless SALib would hit the singular case above, then the first safe value of
-5, 3, 6, 2, 7, 8, 1, 9, 10. The Table 2 grid of the reference study (restitution has 3
-levels) gets m = 5 this way.
+(m = 4: 0.304, 0.444, 0.006, 0.248). m = 4 is used for every design, coarse grids
+included (the regularised solve above makes every m in 1..10 usable).
 
 ``alpha`` is used by SALib both as the F-test level and for the confidence intervals;
 the ``*_conf`` variables are SALib's: ``z_{(1+alpha)/2}`` times the standard deviation
@@ -47,8 +56,10 @@ the indices; it is only checked against X and recorded.
 
 from __future__ import annotations
 
+import contextlib
 import importlib.metadata
 import itertools
+import threading
 import warnings
 from collections.abc import Mapping, Sequence
 from typing import Any
@@ -57,13 +68,12 @@ import numpy as np
 import xarray as xr
 
 __all__ = ["rs_hdmr", "analyze_dataset", "compare_designs", "format_comparison",
-           "choose_m", "MIN_SAMPLES", "DEFAULT_M"]
+           "MIN_SAMPLES", "DEFAULT_M"]
 
 #: SALib's RS-HDMR refuses fewer samples than this.
 MIN_SAMPLES = 300
 #: Preferred number of B-spline intervals (see the module docstring).
 DEFAULT_M = 4
-_M_FALLBACK = (DEFAULT_M, 5, 3, 6, 2, 7, 8, 1, 9, 10)
 _INDEX_VARS = ("S", "Sa", "Sb", "ST")
 
 
@@ -91,48 +101,60 @@ def _normalise(X: np.ndarray) -> np.ndarray:
     return (X - np.tile(X.min(0), (N, 1))) / np.tile(X.max(0) - X.min(0), (N, 1))
 
 
-def _m_is_safe(Xn: np.ndarray, m: int, idx: np.ndarray) -> bool:
-    """Repeat SALib's first-order test (``np.all(svd(B.T @ B)[1])``) on every subsample."""
-    from numpy.linalg import svd
+def _rank_deficient_columns(Xn: np.ndarray, m: int, idx: np.ndarray) -> list[int]:
+    """Columns whose cubic B-spline basis (m intervals, m + 3 functions, as SALib builds
+    it) is rank-deficient on some bootstrap subsample.
+
+    Numerical rank of ``B`` (R x p, p = m + 3) with the tolerance ``max(R, p) * eps *
+    sigma_max``: the backward error of a computed SVD is of order ``max(R, p) * eps *
+    ||B||``, so smaller singular values cannot be told from zero. The verdict does not
+    depend on rounding: a column with L < p distinct values has rank <= L by
+    construction (smallest singular values about 1e-16 sigma_max or below), while a
+    basis on a column with p or more well-spread values has sigma_min / sigma_max above
+    0.01 (400 uniform points, m = 1..10: 0.012 to 0.027), 11 orders above the tolerance.
+    The rank of B is that of the Gram matrix B^T B SALib solves with, without squaring
+    the condition number.
+    """
     from SALib.analyze.hdmr import B_spline
 
-    B1 = B_spline(Xn, m, Xn.shape[1])
-    for k in range(idx.shape[1]):
-        Bk = B1[idx[:, k], :, :]
-        for j in range(Xn.shape[1]):
-            Bj = np.empty(Bk[:, :, 0].shape)
-            Bj[:, :] = Bk[:, :, j]
-            if not np.all(svd(Bj.T @ Bj)[1]):
-                return False
-    return True
+    basis = B_spline(Xn, m, Xn.shape[1])
+    deficient = []
+    for j in range(Xn.shape[1]):
+        for k in range(idx.shape[1]):
+            Bj = basis[idx[:, k], :, j]
+            s = np.linalg.svd(Bj, compute_uv=False)
+            tol = max(Bj.shape) * np.finfo(float).eps * s[0]
+            if np.sum(s > tol) < Bj.shape[1]:
+                deficient.append(j)
+                break
+    return deficient
 
 
-def _choose_m(Xn: np.ndarray, m: int | None, idx: np.ndarray) -> int:
-    if m is not None:
-        if not _m_is_safe(Xn, m, idx):
-            raise ValueError(
-                f"m = {m} is unusable on these inputs: a column's B-spline Gram matrix is "
-                f"exactly singular and SALib 1.6 would then use uninitialised memory "
-                f"(this happens on coarse grids, e.g. 3 levels with m = 4); use m=None "
-                f"to pick a safe m")
-        return m
-    for cand in _M_FALLBACK:
-        if _m_is_safe(Xn, cand, idx):
-            return cand
-    raise ValueError("no m in 1..10 is safe for SALib's RS-HDMR on these inputs")
+_SALIB_LOCK = threading.Lock()
 
 
-def choose_m(X: np.ndarray, m: int | None = None, *, K: int = 20, R: int | None = None,
-             seed: int = 0) -> int:
-    """The m that :func:`rs_hdmr` uses for inputs ``X`` (non-constant columns only).
+@contextlib.contextmanager
+def _regularised_solves(lambdax: float):
+    """Within the block, SALib's RS-HDMR judges each Gram matrix G it would invert by
+    the singular values of ``G + lambdax I``, the matrix it then solves (see the
+    module docstring): its exact-zero test can no longer fire for lambdax > 0."""
+    from SALib.analyze import hdmr
 
-    ``m=None``: 4 if safe, else the first safe value of 5, 3, 6, 2, 7, 8, 1, 9, 10. An
-    explicit m that would make SALib use uninitialised memory raises ValueError.
-    """
-    X = np.asarray(X, dtype=float)
-    N = X.shape[0]
-    R = N if K == 1 else (N // 2 if R is None else R)
-    return _choose_m(_normalise(X), m, _bootstrap_idx(N, K, R, seed))
+    if not callable(getattr(hdmr, "svd", None)):  # pragma: no cover - SALib changed
+        raise RuntimeError(f"SALib {_salib_version()}: SALib.analyze.hdmr has no 'svd'; "
+                           f"this wrapper supports SALib 1.5 and 1.6")
+    original = hdmr.svd
+
+    def shifted_svd(a, *args, **kwargs):
+        u, s, vh = original(a, *args, **kwargs)
+        return u, s + lambdax, vh
+
+    with _SALIB_LOCK:
+        hdmr.svd = shifted_svd
+        try:
+            yield
+        finally:
+            hdmr.svd = original
 
 
 def rs_hdmr(
@@ -142,7 +164,7 @@ def rs_hdmr(
     bounds: Mapping[str, Sequence[float]] | Sequence[Sequence[float]] | None = None,
     *,
     maxorder: int = 2,
-    m: int | None = None,
+    m: int = DEFAULT_M,
     K: int = 20,
     R: int | None = None,
     alpha: float = 0.95,
@@ -166,12 +188,15 @@ def rs_hdmr(
     - ``order``: 1 or 2.
 
     Attributes: ``N``, ``m``, ``K``, ``R``, ``alpha``, ``maxorder``, ``seed``, ``dropped``
-    (constant input columns left out, comma-separated), ``S_sum``, ``rmse`` (emulator RMS
-    error, mean over the bootstrap fits), ``r2`` (1 - rmse^2 / var Y), ``salib_version``.
+    (constant input columns left out, comma-separated), ``rank_deficient`` (columns with
+    fewer distinct values than the m + 3 spline functions, fitted at their levels by the
+    ridge solve; see the module docstring), ``S_sum``, ``rmse`` (emulator RMS error, mean
+    over the bootstrap fits), ``r2`` (1 - rmse^2 / var Y), ``salib_version``.
 
     ``seed`` seeds numpy's global generator for the bootstrap (restored afterwards);
-    ``seed=None`` draws a seed and records it in the ``seed`` attribute. ``m=None``
-    chooses m as described in the module docstring.
+    ``seed=None`` draws a seed and records it in the ``seed`` attribute. ``m`` is the
+    number of B-spline intervals (4 by default, see the module docstring); ``lambdax``
+    the ridge term, which must be positive.
     """
     from SALib.analyze import hdmr
 
@@ -213,8 +238,11 @@ def rs_hdmr(
         raise ValueError(f"R (bootstrap sample size) must be an integer in {MIN_SAMPLES}..{N}, got {R!r}")
     if not 0.5 <= alpha < 1.0:
         raise ValueError(f"alpha must lie in [0.5, 1), got {alpha}")
-    if m is not None and not (isinstance(m, (int, np.integer)) and 1 <= m <= 10):
-        raise ValueError(f"m must be None or an integer in 1..10, got {m!r}")
+    if not (isinstance(m, (int, np.integer)) and 1 <= m <= 10):
+        raise ValueError(f"m must be an integer in 1..10, got {m!r}")
+    if not (np.isfinite(lambdax) and 0 < lambdax <= 10):
+        raise ValueError(f"lambdax must lie in (0, 10], got {lambdax!r}: the ridge term is "
+                         f"what keeps the B-spline solves defined on coarse designs")
 
     if bounds is not None:
         if isinstance(bounds, Mapping):
@@ -252,13 +280,14 @@ def rs_hdmr(
     K = int(K)
     R_used = N if K == 1 else (N // 2 if R is None else int(R))
     idx = _bootstrap_idx(N, K, R_used, seed)
-    m_used = _choose_m(_normalise(Xk), None if m is None else int(m), idx)
+    m_used = int(m)
+    deficient = [keep[j] for j in _rank_deficient_columns(_normalise(Xk), m_used, idx)]
 
     problem = {"num_vars": len(keep), "names": list(keep), "bounds": [[0.0, 1.0]] * len(keep)}
     state = np.random.get_state()
     try:
         np.random.seed(seed)
-        with warnings.catch_warnings():
+        with warnings.catch_warnings(), _regularised_solves(float(lambdax)):
             warnings.filterwarnings("ignore", category=DeprecationWarning)
             warnings.filterwarnings("ignore", message=".*enhanced_hdmr.*")
             Si = hdmr.analyze(problem, Xk, Y, maxorder=maxorder, maxiter=maxiter, m=m_used,
@@ -267,8 +296,9 @@ def rs_hdmr(
         np.random.set_state(state)
 
     if not np.array_equal(np.asarray(Si["idx"]), idx):  # pragma: no cover - SALib changed
-        warnings.warn("rs_hdmr: SALib drew other bootstrap samples than expected; the check "
-                      "that m is safe may not hold", RuntimeWarning, stacklevel=2)
+        warnings.warn("rs_hdmr: SALib drew other bootstrap samples than expected; the "
+                      "rank_deficient attribute may not describe its fits", RuntimeWarning,
+                      stacklevel=2)
     terms = list(Si["Term"])
     n1 = len(keep)
     expected = keep + ["/".join(p) for p in itertools.combinations(keep, 2)] * (maxorder > 1)
@@ -307,6 +337,7 @@ def rs_hdmr(
         "N": N, "m": m_used, "K": K, "R": R_used,
         "alpha": float(alpha), "lambdax": float(lambdax), "maxorder": maxorder,
         "maxiter": maxiter, "seed": seed, "dropped": ", ".join(dropped),
+        "rank_deficient": ", ".join(deficient),
         "S_sum": float(Si["S_sum"]), "rmse": rmse,
         "r2": float(1 - rmse**2 / var_y) if var_y > 0 else float("nan"),
     }

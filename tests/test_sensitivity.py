@@ -7,7 +7,8 @@ import pytest
 import xarray as xr
 
 from studies.designs import full_factorial, jenkins2024, latin_hypercube, sobol
-from studies.sensitivity import analyze_dataset, choose_m, compare_designs, format_comparison, rs_hdmr
+from studies.sensitivity import (_rank_deficient_columns, analyze_dataset, compare_designs,
+                                 format_comparison, rs_hdmr)
 
 PI = np.pi
 ISHIGAMI_BOUNDS = {"x1": (-PI, PI), "x2": (-PI, PI), "x3": (-PI, PI)}
@@ -112,18 +113,60 @@ def test_constant_column_dropped_with_note():
         rs_hdmr(np.column_stack([X[:, 0], np.ones(len(X))]), Y, ["x1", "c"])
 
 
-def test_singular_m_on_a_coarse_grid_is_avoided():
-    # 3 levels per column: with m = 4 SALib 1.6 fills the first-order solve from
-    # uninitialised memory (indices ~1e150 or NaN); the wrapper refuses it.
+def _coarse_grid():
+    # 3 levels per column: 7 spline functions (m = 4) on 3 distinct values, so every
+    # column's Gram matrix has rank 3 < 7 by construction, whatever the rounding.
     G, names = full_factorial({k: [-2 * PI / 3, 0.0, 2 * PI / 3] for k in ISHIGAMI_BOUNDS})
-    G = np.tile(G, (12, 1))
-    with pytest.raises(ValueError, match="m = 4 is unusable"):
-        rs_hdmr(G, ishigami(G), names, m=4)
-    r = rs_hdmr(G, ishigami(G), names, K=5, seed=0)
-    assert r.attrs["m"] != 4 and np.all(np.isfinite(r.S)) and np.all(np.abs(r.S) < 1.1)
-    # the reference study's Table 2 grid has a 3-level restitution column too
-    X, _ = jenkins2024("heap").sample()
-    assert choose_m(X) == 5
+    return np.tile(G, (12, 1)), names
+
+
+def test_rank_deficiency_is_decided_by_construction():
+    G, _ = _coarse_grid()
+    Xn = (G - G.min(0)) / np.ptp(G, axis=0)
+    idx = np.arange(len(G)).reshape(-1, 1)
+    for m in range(1, 11):          # 3 levels never carry m + 3 >= 4 functions
+        assert _rank_deficient_columns(Xn, m, idx) == [0, 1, 2]
+    X, _ = sobol(ISHIGAMI_BOUNDS, 400, seed=0)
+    Xn = (X - X.min(0)) / np.ptp(X, axis=0)
+    for m in range(1, 11):
+        assert _rank_deficient_columns(Xn, m, np.arange(400).reshape(-1, 1)) == []
+
+
+def test_coarse_grid_gives_the_same_indices_whether_or_not_blas_finds_exact_zeros(monkeypatch):
+    # SALib 1.6 tests singularity by exact zeros and, where it finds one, uses a solve
+    # matrix it never filled. Make the exact zeros certain (as some BLAS builds give
+    # them) and check the wrapper's indices are those of the plain run.
+    G, names = _coarse_grid()
+    Y = ishigami(G)
+    plain = rs_hdmr(G, Y, names, K=5, seed=0)
+    assert plain.attrs["m"] == 4 and plain.attrs["rank_deficient"] == "x1, x2, x3"
+    assert np.all(np.isfinite(plain.S)) and np.all(np.abs(plain.S) < 1.1)
+    assert abs(float(plain.S.sum()) - 1) < 0.1
+
+    from SALib.analyze import hdmr
+    true_svd = hdmr.svd
+
+    def zeroing_svd(a, *args, **kwargs):
+        u, s, vh = true_svd(a, *args, **kwargs)
+        return u, np.where(s < 1e-9 * s[0], 0.0, s), vh
+
+    monkeypatch.setattr(hdmr, "svd", zeroing_svd)
+    zeroed = rs_hdmr(G, Y, names, K=5, seed=0)
+    xr.testing.assert_allclose(plain.S, zeroed.S, rtol=1e-6, atol=1e-9)
+    xr.testing.assert_allclose(plain.S_conf, zeroed.S_conf, rtol=1e-6, atol=1e-9)
+    assert hdmr.svd is zeroing_svd          # the wrapper restores what it found
+
+    # (SALib alone would read its unfilled matrix here; what it then returns depends
+    # on the memory's contents, so no test can assert it.)
+
+
+def test_ridge_term_must_be_positive():
+    X, names = sobol(ISHIGAMI_BOUNDS, 400, seed=0)
+    for bad in (0.0, -1.0, float("nan"), 11.0):
+        with pytest.raises(ValueError, match="lambdax must lie in"):
+            rs_hdmr(X, ishigami(X), names, lambdax=bad)
+    with pytest.raises(ValueError, match="m must be an integer"):
+        rs_hdmr(X, ishigami(X), names, m=None)
 
 
 # ------------------------------------------------------------------ grid bias
