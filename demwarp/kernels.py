@@ -1,38 +1,13 @@
-"""Warp kernels of the contact model, the walls, the neighbour list and the integrator.
+"""Warp kernels: the contact-force kernel composed from sub-models, walls, the neighbour
+list and the integrator.
 
-Kernels are built for one scalar precision by :func:`kernels_for` (float32 or float64;
-the same code for both) and cached.  Each particle gathers the forces acting on it from
-its own neighbour list, so no force sum uses atomics and the result does not depend on
-thread order: the same input on the same device gives the same trajectory, and worlds run
-together give the same trajectories as worlds run alone.
-
-Contact law (style ``hertz/mindlin/cdt/sjkr``, as LIGGGHTS 3.8 ``pair gran model hertz
-tangential history cohesion sjkr rolling_friction cdt``), for particle i against j (or a
-wall), overlap dn = Ri + Rj - r > 0, unit normal n from j to i, v = vi - vj:
-
-* Hertz normal: kn = 4/3 Y* sqrt(R* dn), Sn = 2 Y* sqrt(R* dn),
-  gamma_n = -2 sqrt(5/6) beta sqrt(Sn m*), Fn = kn dn - gamma_n (v . n) (no clamp).
-* Mindlin tangential: kt = 8 G* sqrt(R* dn), gamma_t = -2 sqrt(5/6) beta sqrt(kt m*);
-  vt = v - (v . n) n - (cr_i wi + cr_j wj) x n with contact radii cr = R - dn/2, also
-  against a wall, as LIGGGHTS (zero for rolling without slip); history xi += vt dt, then projected on the tangent
-  plane; Ft = -kt xi - gamma_t vt; if kt |xi| > mu_s |Fn|: Ft = mu_s |Fn| along -xi,
-  xi = -Ft / kt, no damping that step.  History is zeroed when the contact opens.
-* CDT rolling: M = mu_r (kn dn) R* (wi - wj)/|wi - wj| with its component along n
-  removed (as LIGGGHTS does it); i receives -M.  Particle-wall: wi alone (LIGGGHTS'
-  approximation, also for moving walls) and lever R - dn/2 (LIGGGHTS 3.8's, where the
-  spec says R; they differ by dn/2R, about 1e-3).
-* SJKR cohesion: F = -CED A along n while overlapping, A = pi a^2 of the intersection
-  circle (pair) or pi (Ri^2 - h^2) (wall, only if the wall law enables cohesion); not part
-  of the Coulomb cap.
-
-Model extensions (:data:`demwarp.materials.EXTENSIONS`, each off at its null value, so
-the base model runs the code above unchanged): velocity-dependent restitution
-(``contact_beta``: beta of e0 / (1 + s |vn|), for normal and tangential damping), the EPSD
-viscous rolling dashpot (``epsd_rolling_dashpot``, added to the CDT torque), cohesion
-across a gap (``bridge_force``, particle pairs; the neighbour cutoff grows by the range),
-interstitial air drag on each particle (``air_drag_force``), and at walls a friction
-multiple and SJKR cohesion of their own (set on the wall law by
-:func:`demwarp.materials.wall_law_from`).
+The kernels of one scalar precision (float32 or float64; the same code for both) are
+built by :func:`kernels_for` and cached; the force kernel of one choice of contact
+sub-models (:mod:`demwarp.contact`) by :func:`contact_kernel`, each in a module of its
+own, so that a new choice compiles only its own kernel.  Each particle gathers the
+forces acting on it from its own neighbour list, so no force sum uses atomics and the
+result does not depend on thread order: the same input on the same device gives the
+same trajectory, and worlds run together give the same trajectories as worlds run alone.
 
 Walls are analytic: kind 1 is a flat annulus (a plane of outer radius ``radius``, which
 may be huge, with a hole of radius ``inner``), kind 2 a finite cylinder shell (radius,
@@ -43,7 +18,7 @@ wall's velocity at the contact point enters the relative velocity.
 """
 
 
-import math
+import hashlib
 from types import SimpleNamespace
 
 import warp as wp
@@ -61,9 +36,7 @@ FLAG_CELL_OVERFLOW = 3  # a grid bucket was full
 N_FLAGS = 4
 
 _CACHE: dict = {}
-_DAMP = 2.0 * math.sqrt(5.0 / 6.0)
-_AIR_VISCOSITY = 1.81e-5  # Pa s, still air at 20 C
-_AIR_DENSITY = 1.204      # kg/m^3
+_CONTACT_CACHE: dict = {}
 
 
 def kernels_for(precision: str) -> SimpleNamespace:
@@ -75,25 +48,10 @@ def kernels_for(precision: str) -> SimpleNamespace:
     return _CACHE[precision]
 
 
-def _build(S):  # noqa: C901 - one closure per precision holds every kernel
+def _build(S):
     V = wp.types.vector(3, S)
     # forward simulation only: no adjoint code (halves compile time)
     wp.set_module_options({"enable_backward": False})
-
-    @wp.struct
-    class Law:
-        ystar: S   # effective Young's modulus Y*
-        gstar: S   # effective shear modulus G*
-        beta: S    # ln e / sqrt(ln^2 e + pi^2)
-        mu_s: S
-        mu_r: S
-        ced: S     # 0 disables cohesion
-        # extensions (ContactLaw's; 0 is the base model)
-        e0: S        # restitution, for the velocity-dependent form
-        e_slope: S   # e(v) = e0 / (1 + e_slope |vn|)
-        eta_r: S     # EPSD viscous rolling damping ratio
-        bridge: S    # cohesion range beyond contact, fraction of R*
-        drag: S      # air drag, multiple of still air's
 
     @wp.struct
     class Wall:
@@ -106,115 +64,6 @@ def _build(S):  # noqa: C901 - one closure per precision holds every kernel
         velocity: V
         omega: S       # spin about the axis [rad/s]
         step0: int
-
-    # ------------------------------------------------------------------ contact law
-    @wp.func
-    def contact_beta(law: Law, vn: S):
-        """Damping exponent beta of the contact: the law's, or that of the
-        velocity-dependent restitution e0 / (1 + e_slope |vn|)."""
-        if law.e_slope > S(0.0):
-            e = law.e0 / (S(1.0) + law.e_slope * wp.abs(vn))
-            le = wp.log(e)
-            return le / wp.sqrt(le * le + S(math.pi * math.pi))
-        return law.beta
-
-    @wp.func
-    def hertz_normal(law: Law, beta: S, dn: S, vn: S, root: S, mstar: S):
-        """Total normal force (elastic + damping, positive repulsive) and the elastic
-        part; ``root`` = sqrt(R* dn)."""
-        kn = S(4.0 / 3.0) * law.ystar * root
-        gamma_n = -S(_DAMP) * beta * wp.sqrt(S(2.0) * law.ystar * root * mstar)
-        return kn * dn - gamma_n * vn, kn * dn
-
-    @wp.func
-    def mindlin_tangential(law: Law, beta: S, root: S, mstar: S, vt: V, n: V, xi: V, fn: S,
-                           dt: S):
-        """Tangential force and updated history (Mindlin spring, damping, Coulomb cap);
-        ``root`` = sqrt(R* dn)."""
-        kt = S(8.0) * law.gstar * root
-        gamma_t = -S(_DAMP) * beta * wp.sqrt(kt * mstar)
-        h = xi + vt * dt
-        h = h - wp.dot(h, n) * n
-        h_len = wp.length(h)
-        spring = kt * h_len
-        cap = law.mu_s * wp.abs(fn)
-        ft = -kt * h - gamma_t * vt
-        if spring > cap:
-            if spring > S(0.0):
-                ft = h * (-cap / h_len)
-                h = ft * (-S(1.0) / kt)
-            else:
-                ft = V()
-        return ft, h
-
-    @wp.func
-    def cdt_rolling(law: Law, fn_elastic: S, rstar: S, w_rel: V, n: V):
-        """CDT rolling torque M (particle i receives -M, j receives +M)."""
-        mag = wp.length(w_rel)
-        m = V()
-        if mag > S(0.0):
-            m = w_rel * (law.mu_r * fn_elastic * rstar / mag)
-            m = m - wp.dot(m, n) * n
-        return m
-
-    @wp.func
-    def epsd_rolling_dashpot(law: Law, kn: S, rstar: S, inertia_r: S, w_rel: V, n: V):
-        """Viscous part of the EPSD rolling model (extension ``rolling_damping``):
-        C_r w_rel, C_r = 2 eta_r sqrt(I_r k_r), k_r = 2.25 kn mu_r^2 R*^2, with its
-        component along n removed; i receives -M, as the CDT torque."""
-        m = V()
-        if law.eta_r > S(0.0):
-            kr = S(2.25) * kn * law.mu_r * law.mu_r * rstar * rstar
-            m = w_rel * (S(2.0) * law.eta_r * wp.sqrt(inertia_r * kr))
-            m = m - wp.dot(m, n) * n
-        return m
-
-    @wp.func
-    def bridge_force(law: Law, gap: S, rstar: S):
-        """Magnitude of the attraction of the cohesion-range extension across ``gap``
-        (negative: overlapping): ced pi R* dc (1 - max(gap, 0) / dc), dc = bridge R*,
-        zero from dc on."""
-        dc = law.bridge * rstar
-        f = S(0.0)
-        if dc > S(0.0) and gap < dc:
-            f = law.ced * S(math.pi) * rstar * dc * (S(1.0) - wp.max(gap, S(0.0)) / dc)
-        return f
-
-    @wp.func
-    def air_drag_force(law: Law, v: V, r: S):
-        """Drag of still air (Schiller-Naumann) on a sphere of radius r, times the
-        extension ``air_drag``."""
-        f = V()
-        if law.drag > S(0.0):
-            d = S(2.0) * r
-            re = S(_AIR_DENSITY / _AIR_VISCOSITY) * wp.length(v) * d
-            cd = S(1.0) + S(0.15) * wp.pow(re, S(0.687))
-            f = v * (-law.drag * S(3.0 * math.pi * _AIR_VISCOSITY) * d * cd)
-        return f
-
-    @wp.func
-    def sjkr_pair_area(r: S, ri: S, rj: S):
-        a2 = (-r + ri + rj) * (r + ri - rj) * (r - ri + rj) * (r + ri + rj) / (S(4.0) * r * r)
-        return S(math.pi) * a2
-
-    @wp.func
-    def contact_force(law: Law, n: V, dn: S, rstar: S, roll_arm: S, mstar: S,
-                      inertia_r: S, v: V, w_roll: V, wr: V, xi: V, area: S, dt: S):
-        """Force on i, the tangential force (for the torque arm), the rolling torque on i
-        and the new history of one contact. ``wr`` = cr_i wi + cr_j wj; ``roll_arm`` is
-        the CDT lever: R* between particles, R - dn/2 against a wall (as LIGGGHTS);
-        ``inertia_r`` the rolling inertia of the EPSD dashpot."""
-        vn = wp.dot(v, n)
-        vt = v - vn * n - wp.cross(wr, n)
-        root = wp.sqrt(rstar * dn)
-        beta = contact_beta(law, vn)
-        fn, fn_el = hertz_normal(law, beta, dn, vn, root, mstar)
-        ft, h = mindlin_tangential(law, beta, root, mstar, vt, n, xi, fn, dt)
-        m_roll = cdt_rolling(law, fn_el, roll_arm, w_roll, n)
-        m_roll = m_roll + epsd_rolling_dashpot(law, S(4.0 / 3.0) * law.ystar * root, rstar,
-                                               inertia_r, w_roll, n)
-        f = (fn - law.ced * area) * n + ft
-        return f, ft, -m_roll, h
 
     # ------------------------------------------------------------------ walls
     @wp.func
@@ -245,98 +94,6 @@ def _build(S):  # noqa: C901 - one closure per precision holds every kernel
         else:
             q = origin + wp.clamp(h, S(0.0), wall.length) * wall.axis + e * wall.radius
         return q
-
-    # ------------------------------------------------------------------ force kernel
-    @wp.kernel
-    def contact_forces(
-        x: wp.array(dtype=V), v: wp.array(dtype=V), w: wp.array(dtype=V),
-        radius: wp.array(dtype=S), mass: wp.array(dtype=S), world: wp.array(dtype=int),
-        active: wp.array(dtype=int),
-        nbr_count: wp.array(dtype=int), nbr_index: wp.array(dtype=int),
-        nbr_hist: wp.array(dtype=V), slot_stride: int, particle_stride: int,
-        pp_law: wp.array(dtype=Law),
-        walls: wp.array(dtype=Wall), wall_law: wp.array(dtype=Law),
-        wall_hist: wp.array(dtype=V), n_walls: int,
-        gravity: V, dt: S, dt64: wp.float64, step: wp.array(dtype=int),
-        f: wp.array(dtype=V), t: wp.array(dtype=V),
-    ):
-        i = wp.tid()
-        n_total = x.shape[0]
-        if active[i] == 0:
-            f[i] = V()
-            t[i] = V()
-            return
-        xi_ = x[i]
-        vi = v[i]
-        wi = w[i]
-        ri = radius[i]
-        mi = mass[i]
-        wid = world[i]
-        law = pp_law[wid]
-        fi = gravity * mi + air_drag_force(law, vi, ri)
-        ti = V()
-        ir_i = S(1.4) * mi * ri * ri  # inertia about the contact point, 7/5 m R^2
-        # particle-particle contacts, in the sorted order of the neighbour list
-        for k in range(nbr_count[i]):
-            slot = k * slot_stride + i * particle_stride
-            j = nbr_index[slot]
-            d = xi_ - x[j]
-            r = wp.length(d)
-            rj = radius[j]
-            dn = ri + rj - r
-            if active[j] == 0 or dn <= S(0.0):
-                nbr_hist[slot] = V()
-                if law.bridge > S(0.0) and active[j] != 0:
-                    fi = fi - bridge_force(law, -dn, ri * rj / (ri + rj)) * (d / r)
-                continue
-            rstar = ri * rj / (ri + rj)
-            n = d / r
-            mj = mass[j]
-            mstar = mi * mj / (mi + mj)
-            cri = ri - S(0.5) * dn
-            crj = rj - S(0.5) * dn
-            wj = w[j]
-            area = S(0.0)
-            if law.ced > S(0.0):
-                area = sjkr_pair_area(r, ri, rj)
-            ir_j = S(1.4) * mj * rj * rj
-            fc, ft, mr, h = contact_force(law, n, dn, rstar, rstar, mstar,
-                                          ir_i * ir_j / (ir_i + ir_j), vi - v[j], wi - wj,
-                                          cri * wi + crj * wj, nbr_hist[slot], area, dt)
-            nbr_hist[slot] = h
-            fi = fi + fc
-            if law.bridge > S(0.0):
-                fi = fi - bridge_force(law, -dn, rstar) * n
-            ti = ti - cri * wp.cross(n, ft) + mr
-        # particle-wall contacts, in wall order
-        s = step[0]
-        for k in range(n_walls):
-            wall = walls[wid * n_walls + k]
-            slot = k * n_total + i
-            if wall.kind == WALL_NONE:
-                continue
-            origin = wall_origin(wall, s, dt64)
-            q = wall_closest_point(wall, origin, xi_)
-            d = xi_ - q
-            dist = wp.length(d)
-            dn = ri - dist
-            if dn <= S(0.0) or dist <= S(0.0):
-                wall_hist[slot] = V()
-                continue
-            n = d / dist
-            wlaw = wall_law[wid * n_walls + k]
-            vw = wall.velocity + wall.omega * wp.cross(wall.axis, q - origin)
-            cri = ri - S(0.5) * dn
-            area = S(0.0)
-            if wlaw.ced > S(0.0):
-                area = S(math.pi) * (ri * ri - dist * dist)
-            fc, ft, mr, h = contact_force(wlaw, n, dn, ri, cri, mi, ir_i, vi - vw, wi,
-                                          cri * wi, wall_hist[slot], area, dt)
-            wall_hist[slot] = h
-            fi = fi + fc
-            ti = ti - cri * wp.cross(n, ft) + mr
-        f[i] = fi
-        t[i] = ti
 
     # ------------------------------------------------------------------ integrator
     @wp.kernel
@@ -375,12 +132,12 @@ def _build(S):  # noqa: C901 - one closure per precision holds every kernel
             return
         vi = v[i] + f[i] * (S(0.5) * dt * inv_mass[i])
         wi = w[i] + t[i] * (S(0.5) * dt * inv_inertia[i])
-        xi_ = x[i]
+        pos_i = x[i]
         wid = world[i]
         lo = sink_lo[wid]
         hi = sink_hi[wid]
-        if (xi_[0] < lo[0] or xi_[1] < lo[1] or xi_[2] < lo[2]
-                or xi_[0] > hi[0] or xi_[1] > hi[1] or xi_[2] > hi[2]):
+        if (pos_i[0] < lo[0] or pos_i[1] < lo[1] or pos_i[2] < lo[2]
+                or pos_i[0] > hi[0] or pos_i[1] > hi[1] or pos_i[2] > hi[2]):
             active[i] = 0
             removed_step[i] = step[0]
             v[i] = V()
@@ -393,7 +150,7 @@ def _build(S):  # noqa: C901 - one closure per precision holds every kernel
             if flags[FLAG_BAD_PARTICLE] == INT_MAX:
                 flags[FLAG_BAD_STEP] = step[0]
             wp.atomic_min(flags, FLAG_BAD_PARTICLE, i)
-        if wp.length(xi_ - x_ref[i]) > half_skin:
+        if wp.length(pos_i - x_ref[i]) > half_skin:
             rebuild[0] = 1
 
     # ------------------------------------------------------------------ neighbour list
@@ -458,7 +215,7 @@ def _build(S):  # noqa: C901 - one closure per precision holds every kernel
         if active[i] == 0:
             new_count[i] = 0
             return
-        xi_ = x[i]
+        pos_i = x[i]
         ri = radius[i]
         wid = world[i]
         ci = grid_cell(packed[i], inv_cell)
@@ -473,7 +230,7 @@ def _build(S):  # noqa: C901 - one closure per precision holds every kernel
                         # a bucket may hold other cells (hash collisions): keep only
                         # this cell's particles, so that none is counted twice
                         if j != i and world[j] == wid and grid_cell(packed[j], inv_cell) == c:
-                            if wp.length(xi_ - x[j]) < ri + radius[j] + skin:
+                            if wp.length(pos_i - x[j]) < ri + radius[j] + skin:
                                 if cnt < capacity:
                                     new_index[cnt * slot_stride + base] = j
                                 cnt += 1
@@ -503,10 +260,159 @@ def _build(S):  # noqa: C901 - one closure per precision holds every kernel
         new_count[i] = cnt
 
     return SimpleNamespace(
-        scalar=S, vec=V, Law=Law, Wall=Wall,
-        hertz_normal=hertz_normal, mindlin_tangential=mindlin_tangential,
-        cdt_rolling=cdt_rolling, sjkr_pair_area=sjkr_pair_area,
-        contact_forces=contact_forces, integrate_begin=integrate_begin,
+        scalar=S, vec=V, Wall=Wall, wall_origin=wall_origin,
+        wall_closest_point=wall_closest_point, integrate_begin=integrate_begin,
         integrate_end=integrate_end, pack_positions=pack_positions,
         build_neighbor_list=build_neighbor_list, bin_particles=bin_particles,
     )
+
+
+def parameter_struct(precision: str, fields: tuple):
+    """The per-pair parameter struct holding ``fields`` (all of the scalar type)."""
+    key = ("struct", precision, fields)
+    if key not in _CONTACT_CACHE:
+        S = kernels_for(precision).scalar
+        tag = hashlib.sha1(repr((precision, fields)).encode()).hexdigest()[:10]
+        cls = type(f"ContactParameters_{tag}", (),
+                   {"__annotations__": {f: S for f in fields}, "__module__": __name__})
+        _CONTACT_CACHE[key] = wp.struct(cls)
+    return _CONTACT_CACHE[key]
+
+
+def contact_kernel(precision: str, selection: dict):
+    """The force kernel of the sub-models ``selection`` (family -> name, see
+    :func:`demwarp.contact.select`) and its parameter struct, built once and cached.
+
+    Per particle, in a fixed order: the body force, then particle-particle contacts in
+    the sorted order of the neighbour list, then particle-wall contacts in wall order.
+    A cohesion sub-model with a reach adds its attraction across gaps to neighbours in
+    the list; without one that code is not in the kernel."""
+    from . import contact
+
+    key = ("kernel", precision, tuple(sorted(selection.items())))
+    if key in _CONTACT_CACHE:
+        return _CONTACT_CACHE[key]
+    base = kernels_for(precision)
+    S, V, Wall = base.scalar, base.vec, base.Wall
+    wall_origin, wall_closest_point = base.wall_origin, base.wall_closest_point
+    Params = parameter_struct(precision, contact.fields_of(selection))
+    chosen = {f: contact.REGISTRY[f][selection[f]] for f in contact.FAMILIES}
+    normal = chosen["normal"].function
+    damping = chosen["damping"].function
+    tangential = chosen["tangential"].function
+    rolling = chosen["rolling"].function
+    cohesion_pair = chosen["cohesion"].function["pair"]
+    cohesion_wall = chosen["cohesion"].function["wall"]
+    has_reach = chosen["cohesion"].reach is not None
+    # a function is needed for the static branch even without a reach
+    cohesion_gap = chosen["cohesion"].function.get("gap", cohesion_wall)
+    body = chosen["body"].function
+
+    @wp.func
+    def contact_force(p: Params, n: V, dn: S, rstar: S, lever: S, mstar: S,
+                      inertia_r: S, v: V, w_roll: V, wr: V, history: V, cohesion: S, dt: S):
+        """Force on i, the tangential force (for the torque arm), the rolling torque on i
+        and the new history of one contact. ``wr`` = cr_i wi + cr_j wj; ``lever`` is the
+        rolling lever: R* between particles, R - dn/2 against a wall (as LIGGGHTS);
+        ``inertia_r`` the rolling inertia; ``cohesion`` the attraction in contact."""
+        vn = wp.dot(v, n)
+        vt = v - vn * n - wp.cross(wr, n)
+        root = wp.sqrt(rstar * dn)
+        beta = damping(p, vn)
+        fn, fn_elastic, kn = normal(p, beta, dn, vn, root, mstar)
+        ft, h = tangential(p, beta, root, mstar, vt, n, history, fn, dt)
+        m_roll = rolling(p, fn_elastic, kn, lever, rstar, inertia_r, w_roll, n)
+        f = (fn - cohesion) * n + ft
+        return f, ft, -m_roll, h
+
+    @wp.kernel(module="unique")
+    def contact_forces(
+        x: wp.array(dtype=V), v: wp.array(dtype=V), w: wp.array(dtype=V),
+        radius: wp.array(dtype=S), mass: wp.array(dtype=S), world: wp.array(dtype=int),
+        active: wp.array(dtype=int),
+        nbr_count: wp.array(dtype=int), nbr_index: wp.array(dtype=int),
+        nbr_hist: wp.array(dtype=V), slot_stride: int, particle_stride: int,
+        pair_params: wp.array(dtype=Params),
+        walls: wp.array(dtype=Wall), wall_params: wp.array(dtype=Params),
+        wall_hist: wp.array(dtype=V), n_walls: int,
+        gravity: V, dt: S, dt64: wp.float64, step: wp.array(dtype=int),
+        f: wp.array(dtype=V), t: wp.array(dtype=V),
+    ):
+        i = wp.tid()
+        n_total = x.shape[0]
+        if active[i] == 0:
+            f[i] = V()
+            t[i] = V()
+            return
+        xi = x[i]
+        vi = v[i]
+        wi = w[i]
+        ri = radius[i]
+        mi = mass[i]
+        wid = world[i]
+        p = pair_params[wid]
+        fi = body(p, gravity, vi, ri, mi)
+        ti = V()
+        inertia_i = S(1.4) * mi * ri * ri  # inertia about the contact point, 7/5 m R^2
+        # particle-particle contacts, in the sorted order of the neighbour list
+        for k in range(nbr_count[i]):
+            slot = k * slot_stride + i * particle_stride
+            j = nbr_index[slot]
+            d = xi - x[j]
+            r = wp.length(d)
+            rj = radius[j]
+            dn = ri + rj - r
+            if active[j] == 0 or dn <= S(0.0):
+                nbr_hist[slot] = V()
+                if wp.static(has_reach):
+                    if active[j] != 0:
+                        fi = fi - cohesion_gap(p, -dn, ri * rj / (ri + rj)) * (d / r)
+                continue
+            rstar = ri * rj / (ri + rj)
+            n = d / r
+            mj = mass[j]
+            mstar = mi * mj / (mi + mj)
+            cri = ri - S(0.5) * dn
+            crj = rj - S(0.5) * dn
+            wj = w[j]
+            inertia_j = S(1.4) * mj * rj * rj
+            fc, ft, mr, h = contact_force(p, n, dn, rstar, rstar, mstar,
+                                          inertia_i * inertia_j / (inertia_i + inertia_j),
+                                          vi - v[j], wi - wj, cri * wi + crj * wj,
+                                          nbr_hist[slot], cohesion_pair(p, r, ri, rj, dn, rstar),
+                                          dt)
+            nbr_hist[slot] = h
+            fi = fi + fc
+            if wp.static(has_reach):
+                fi = fi - cohesion_gap(p, -dn, rstar) * n
+            ti = ti - cri * wp.cross(n, ft) + mr
+        # particle-wall contacts, in wall order
+        s = step[0]
+        for k in range(n_walls):
+            wall = walls[wid * n_walls + k]
+            slot = k * n_total + i
+            if wall.kind == WALL_NONE:
+                continue
+            origin = wall_origin(wall, s, dt64)
+            q = wall_closest_point(wall, origin, xi)
+            d = xi - q
+            dist = wp.length(d)
+            dn = ri - dist
+            if dn <= S(0.0) or dist <= S(0.0):
+                wall_hist[slot] = V()
+                continue
+            n = d / dist
+            pw = wall_params[wid * n_walls + k]
+            vw = wall.velocity + wall.omega * wp.cross(wall.axis, q - origin)
+            cri = ri - S(0.5) * dn
+            fc, ft, mr, h = contact_force(pw, n, dn, ri, cri, mi, inertia_i, vi - vw, wi,
+                                          cri * wi, wall_hist[slot],
+                                          cohesion_wall(pw, ri, dist), dt)
+            wall_hist[slot] = h
+            fi = fi + fc
+            ti = ti - cri * wp.cross(n, ft) + mr
+        f[i] = fi
+        t[i] = ti
+
+    _CONTACT_CACHE[key] = (contact_forces, Params)
+    return _CONTACT_CACHE[key]

@@ -18,9 +18,6 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-GRAVITY = 9.81
-
-
 def _check(cond: bool, msg: str) -> None:
     if not cond:
         raise ValueError(msg)
@@ -113,6 +110,9 @@ class ContactLaw:
     air_drag: interstitial air drag, as a multiple of the drag of still air at 20 C
         (Schiller-Naumann, viscosity 1.81e-5 Pa s, density 1.204 kg/m^3), on every
         particle of the world (0: vacuum, the base model; 1: real air).
+
+    extra: values of the parameters of contact sub-models registered outside this
+        class (:func:`demwarp.contact.register`), name -> value.
     """
 
     restitution: float = 0.5
@@ -126,6 +126,7 @@ class ContactLaw:
     cohesion_range: float = 0.0
     restitution_slope: float = 0.0
     air_drag: float = 0.0
+    extra: dict = field(default_factory=dict, hash=False)
 
     def __post_init__(self):
         e = finite_number("restitution", self.restitution)
@@ -133,6 +134,19 @@ class ContactLaw:
         for name in ("mu_s", "mu_r", "ced", *EXTENSIONS):
             v = finite_number(name, getattr(self, name))
             _check(v >= 0.0, f"{name} must be >= 0, got {getattr(self, name)!r}")
+        for name, value in self.extra.items():
+            _check(not hasattr(self, name),
+                   f"extra parameter {name!r} is a field of ContactLaw: set it directly")
+            finite_number(name, value)
+
+    def value(self, name: str) -> float:
+        """The value of parameter ``name`` (a field or an ``extra`` entry); ValueError
+        if this law has none."""
+        if name in self.extra:
+            return float(self.extra[name])
+        if name == "extra" or not hasattr(self, name):
+            raise ValueError(f"contact law has no parameter {name!r}")
+        return float(getattr(self, name))
 
     @property
     def beta(self) -> float:
@@ -267,15 +281,6 @@ def reference_medium_distribution() -> SizeDistribution:
 
     s = brentq(lambda s: d43(s) - 1.10e-3, 0.02, 1.0)
     return SizeDistribution.lognormal(1.0e-3, s, 0.70e-3, 1.45e-3, 16)
-
-
-MCC_DISTRIBUTION = SizeDistribution(
-    tuple(d * 1e-6 for d in (1050, 1100, 1150, 1200, 1250, 1300, 1350, 1400, 1450, 1500)),
-    (0.0064659, 0.07387693, 0.26249571, 0.25249525, 0.17012964, 0.10530736, 0.06885834,
-     0.03662696, 0.01861549, 0.00512842),
-)
-"""MCC number distribution (Canty Solidsizer data as classed by UoB PIC's twins;
-see shared/data/mcc/SOURCES.md); density 1580 kg/m^3."""
 
 
 # ----------------------------------------------------------------------------------

@@ -15,6 +15,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from . import contact
 from .materials import (ContactLaw, Material, effective_shear, effective_youngs,
                         wall_law_from)
 
@@ -145,8 +146,11 @@ class World:
 class ModelBuilder:
     """Collects worlds, then :meth:`finalize` packs them into a :class:`Model`."""
 
-    def __init__(self, gravity=(0.0, 0.0, -9.81)):
+    def __init__(self, gravity=(0.0, 0.0, -9.81), submodels: dict | None = None):
+        """``submodels`` names contact sub-models by family (see
+        :func:`demwarp.contact.select`); the others follow from the laws' parameters."""
         self.gravity = _vec("gravity", gravity)
+        self.submodels = dict(submodels or {})
         self.worlds: list[World] = []
 
     def add_world(self, positions, radii, *, material: Material, law: ContactLaw,
@@ -209,7 +213,7 @@ class ModelBuilder:
     def finalize(self) -> "Model":
         if not self.worlds:
             raise ValueError("a model needs at least one world")
-        return Model(self.worlds, self.gravity)
+        return Model(self.worlds, self.gravity, self.submodels)
 
 
 class Model:
@@ -217,12 +221,17 @@ class Model:
 
     Attributes: ``n_worlds``, ``n_walls`` (wall slots per world), ``n_particles``,
     ``radius``, ``mass``, ``world`` (per particle), ``world_start`` (first particle of each
-    world), ``worlds`` (the :class:`World` records), ``gravity``.
+    world), ``worlds`` (the :class:`World` records), ``gravity``, ``submodels`` (the
+    contact sub-model of each family, :func:`demwarp.contact.select`).
     """
 
-    def __init__(self, worlds: list, gravity: np.ndarray):
+    def __init__(self, worlds: list, gravity: np.ndarray, submodels: dict | None = None):
         self.worlds = worlds
         self.gravity = gravity
+        laws = [w.law for w in worlds] + [w.wall_law for w in worlds] + \
+            [wall.law for w in worlds for wall in w.walls if wall.law is not None]
+        self.laws = laws
+        self.submodels = contact.select(laws, submodels)
         self.n_worlds = len(worlds)
         self.n_walls = max(len(w.walls) for w in worlds)
         counts = np.array([len(w.radii) for w in worlds], dtype=np.int64)
@@ -245,7 +254,8 @@ class Model:
             raise ValueError(f"world index {w!r} out of range 0..{self.n_worlds - 1}")
         return slice(int(self.world_start[w]), int(self.world_start[w + 1]))
 
-    # contact parameters, as the kernels take them
+    # contact parameters, as the kernels take them (the fields of
+    # demwarp.contact's sub-models)
     def pair_law_values(self, w: int) -> dict:
         world = self.worlds[w]
         return _law_values(world.law, world.material, world.material, cohesion=True)
@@ -262,10 +272,13 @@ class Model:
 
 
 def _law_values(law: ContactLaw, a: Material, b: Material, cohesion: bool) -> dict:
-    return dict(ystar=effective_youngs(a, b), gstar=effective_shear(a, b), beta=law.beta,
-                mu_s=law.mu_s, mu_r=law.mu_r, ced=law.ced if cohesion else 0.0,
-                e0=law.restitution, e_slope=law.restitution_slope,
-                eta_r=law.rolling_damping, bridge=law.cohesion_range, drag=law.air_drag)
+    values = dict(effective_youngs=effective_youngs(a, b), effective_shear=effective_shear(a, b),
+                  beta=law.beta, restitution=law.restitution, mu_s=law.mu_s, mu_r=law.mu_r,
+                  ced=law.ced if cohesion else 0.0, restitution_slope=law.restitution_slope,
+                  rolling_damping=law.rolling_damping, cohesion_range=law.cohesion_range,
+                  air_drag=law.air_drag)
+    values.update(law.extra)
+    return values
 
 
 def lattice_fill(n: int, diameters: np.ndarray, *, center_xy=(0.0, 0.0), radius: float,

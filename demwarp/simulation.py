@@ -5,7 +5,9 @@ One step (velocity Verlet, as LIGGGHTS' nve/sphere):
 1. ``integrate_begin``: v += dt/2 f/m, w += dt/2 t/I, x += dt v (clock + 1);
 2. neighbour list rebuilt if a particle moved more than skin/2 since the last build
    (conditional node inside a CUDA graph on the GPU);
-3. ``contact_forces``: gravity, particle-particle and particle-wall contacts;
+3. the force kernel composed from the model's contact sub-models
+   (:func:`demwarp.kernels.contact_kernel`): body forces, particle-particle and
+   particle-wall contacts;
 4. ``integrate_end``: v += dt/2 f/m, w += dt/2 t/I; sinks; NaN / runaway check.
 
 The host never touches particle data during a run, except to read the small flag array
@@ -21,6 +23,7 @@ import time as _time
 import numpy as np
 import warp as wp
 
+from . import contact
 from . import kernels as K
 from .materials import check_time_step, time_step_limits
 from .model import Model
@@ -122,9 +125,7 @@ class Simulation:
         r_min = float(model.radius.min())
         r_max = float(model.radius.max())
         soft = min(model.worlds, key=lambda w: w.material.shear_modulus / w.material.density)
-        laws = [w.law for w in model.worlds] + [w.wall_law for w in model.worlds] + \
-            [wall.law for w in model.worlds for wall in w.walls if wall.law is not None]
-        e_min = min(law.restitution_at(impact_speed) for law in laws)
+        e_min = min(law.restitution_at(impact_speed) for law in model.laws)
         self.limits = time_step_limits(r_min, soft.material, impact_speed, e_min)
         self.dt = self.limits.default if dt is None else check_time_step(dt, self.limits)
         mean_d = 2.0 * float(model.radius.mean())
@@ -138,9 +139,13 @@ class Simulation:
         self.max_speed = float(max_speed)
         self.check_every = int(check_every)
         self.r_max = r_max
-        # interaction range beyond contact (the cohesion-range extension): pairs that
-        # close to within it are in the neighbour list; R* <= r_max / 2 between particles
-        self.reach = max(w.law.cohesion_range for w in model.worlds) * 0.5 * r_max
+        # interaction range beyond contact (a cohesion sub-model with a reach, as a
+        # fraction of R*): pairs that close to within it are in the neighbour list;
+        # R* <= r_max / 2 between particles
+        reach = contact.reach_parameter(model.submodels)
+        self.reach = 0.0 if reach is None else \
+            max(w.law.value(reach) for w in model.worlds) * 0.5 * r_max
+        self.force_kernel, self.Parameters = K.contact_kernel(precision, model.submodels)
         self.state = State(model, self.kern, self.device,
                            _neighbor_capacity(r_min, r_max, self.skin + self.reach))
         self._setup_worlds()
@@ -159,22 +164,20 @@ class Simulation:
         # the walls as they move in this simulation (the Model keeps the initial ones)
         self.world_walls = [list(w.walls) for w in m.worlds]
         V = kern.vec
-        pp = []
-        for w in range(m.n_worlds):
-            pp.append(self._law(m.pair_law_values(w)))
-        self.pp_law = wp.array(pp, dtype=kern.Law, device=dev)
+        pair = [self._parameters(m.pair_law_values(w)) for w in range(m.n_worlds)]
+        self.pair_params = wp.array(pair, dtype=self.Parameters, device=dev)
         self._wall_structs = []
         laws = []
         for w in range(m.n_worlds):
             for k in range(m.n_walls):
                 walls = m.worlds[w].walls
                 self._wall_structs.append(self._wall(walls[k] if k < len(walls) else None, 0))
-                laws.append(self._law(m.wall_law_values(w, k)))
+                laws.append(self._parameters(m.wall_law_values(w, k)))
         if not laws:
-            laws = [self._law(m.wall_law_values(0, 0))]
+            laws = [self._parameters(m.wall_law_values(0, 0))]
             self._wall_structs = [self._wall(None, 0)]
         self.walls = wp.array(self._wall_structs, dtype=kern.Wall, device=dev)
-        self.wall_law = wp.array(laws, dtype=kern.Law, device=dev)
+        self.wall_params = wp.array(laws, dtype=self.Parameters, device=dev)
         self.sink_lo = wp.array(m.box_lo, dtype=V, device=dev)
         self.sink_hi = wp.array(m.box_hi, dtype=V, device=dev)
         # worlds side by side in space for one hash grid
@@ -200,12 +203,16 @@ class Simulation:
         self.bucket_count = wp.zeros(n_buckets, dtype=int, device=self.device)
         self.bucket_items = wp.zeros(n_buckets * bucket_size, dtype=int, device=self.device)
 
-    def _law(self, values: dict):
-        law = self.kern.Law()
+    def _parameters(self, values: dict):
+        """The parameter struct of one pair type, from the Model's values (by field)."""
+        params = self.Parameters()
         S = self.kern.scalar
-        for key, val in values.items():
-            setattr(law, key, S(val))
-        return law
+        for name in contact.fields_of(self.model.submodels):
+            if name not in values:
+                raise ValueError(f"contact sub-models {self.model.submodels} need parameter "
+                                 f"{name!r}, which the contact law does not give")
+            setattr(params, name, S(values[name]))
+        return params
 
     def _wall(self, wall, step0: int, origin=None):
         kern = self.kern
@@ -276,9 +283,9 @@ class Simulation:
                                       S(self.max_speed), dt, st.step, st.removed_step,
                                       st.flags, st.rebuild])
         self._forces = wp.launch(
-            kern.contact_forces, st.n, device=dev, record_cmd=True,
+            self.force_kernel, st.n, device=dev, record_cmd=True,
             inputs=[st.x, st.v, st.w, st.radius, st.mass, st.world, st.active, *st.nbr,
-                    *st.strides, self.pp_law, self.walls, self.wall_law, st.wall_hist,
+                    *st.strides, self.pair_params, self.walls, self.wall_params, st.wall_hist,
                     self.model.n_walls, kern.vec(*self.model.gravity), dt,
                     wp.float64(self.dt), st.step, st.f, st.t])
 

@@ -1,6 +1,7 @@
 """The ``demwarp`` command line.
 
     demwarp validate [--json] [--quick] [--no-liggghts]
+    demwarp models [--json]           (the contact sub-models by family)
     demwarp demo [--particles N] [--device D] [--out DIR]
     demwarp twin NAME [options]       (NAME: a twin module of ``twins`` with a ``cli``)
     demwarp study run NAME|FILE [--twin T] [--preset P] [--out DIR] [--scheduler ADDR]
@@ -38,6 +39,33 @@ def _validate(args) -> int:
         print(f"{sum(r['passed'] for r in rows)} passed, "
               f"{sum(not r['passed'] for r in rows)} failed")
     return 0 if all(r["passed"] for r in rows) else 1
+
+
+def _models(args) -> int:
+    """The contact sub-models by family, with their parameters."""
+    from demwarp import contact
+
+    table = contact.describe()
+    if args.json:
+        print(json.dumps(table))
+        return 0
+    base = contact.base_model()
+    for family, models in table["families"].items():
+        print(f"{family}  ({contact.SIGNATURES[family]})")
+        for name, m in models.items():
+            mark = " (base)" if name == base[family] else ""
+            print(f"  {name}{mark}: {m['summary']}")
+            for q in m["parameters"]:
+                lo, hi = q["range"]
+                rng = f"[{lo:g}, {'inf' if hi is None else f'{hi:g}'}]"
+                null = "" if q["null"] is None else f", null {q['null']:g}"
+                print(f"      {q['name']} [{q['unit']}] {rng}{null}: {q['meaning']}")
+            extra = [f"history {m['history']}"] if m["history"] else []
+            if m["reach"]:
+                extra.append(f"reach {m['reach']} x R*")
+            extra.append(f"at a wall: {m['at_wall']}")
+            print(f"      ({'; '.join(extra)})")
+    return 0
 
 
 def _demo(args) -> int:
@@ -328,6 +356,8 @@ def main(argv=None) -> int:
     v.add_argument("--no-liggghts", action="store_true", help="skip the LIGGGHTS cases")
     v.add_argument("--device", default="cpu", help="Warp device of the cases (cpu, cuda)")
     v.add_argument("--precision", default="float32", choices=["float32", "float64"])
+    md = sub.add_parser("models", help="list the contact sub-models by family")
+    md.add_argument("--json", action="store_true")
     d = sub.add_parser("demo", help="pour and settle a bed of spheres")
     d.add_argument("--particles", type=int, default=2000)
     d.add_argument("--seed", type=int, default=1)
@@ -340,7 +370,7 @@ def main(argv=None) -> int:
     sub.add_parser("calibrate", help="calibrate the base model to measured data")
     sub.add_parser("diagnose", help="calibrate, find what the model gets wrong, extend it")
     args = p.parse_args(argv)
-    return {"validate": _validate, "demo": _demo}[args.command](args)
+    return {"validate": _validate, "demo": _demo, "models": _models}[args.command](args)
 
 
 if __name__ == "__main__":
