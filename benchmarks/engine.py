@@ -21,7 +21,7 @@ import time
 import numpy as np
 import warp as wp
 
-from demwarp import liggghts
+from twins import liggghts
 from demwarp.materials import ContactLaw, Material
 from demwarp.model import ModelBuilder, Wall, lattice_fill
 from demwarp.simulation import Simulation

@@ -26,7 +26,7 @@ import json
 import time
 from pathlib import Path
 
-from studies import discrepancy as D
+from studies import discrepancy
 
 CASES = {
     # name: (hidden extension, fixed ced, the mechanism the workflow should name)
@@ -41,20 +41,20 @@ PRESETS = {"heap": "micro", "drum": "tiny-long"}
 
 
 def template():
-    return D.heap_template() + D.instrument_template("drum", (10.0, 25.0, 40.0))
+    return discrepancy.heap_template() + discrepancy.instrument_template("drum", (10.0, 25.0, 40.0))
 
 
 def run_case(name: str, device, out: Path) -> dict:
     hidden, ced, expect = CASES[name]
-    fixed = dict(D.DEFAULT_FIXED, ced=ced)
+    fixed = dict(discrepancy.DEFAULT_FIXED, ced=ced)
     cache = out / "cache"
     t0 = time.perf_counter()
-    m = D.synthetic_measured(dict(fixed, mu_r=0.15, **hidden), preset=PRESETS,
+    m = discrepancy.synthetic_measured(dict(fixed, mu_r=0.15, **hidden), preset=PRESETS,
                              template=template(), cache=cache / f"truth-{name}", device=device)
-    fwd = D.TwinForward(m, PRESETS, fixed=fixed, cache=cache / name, device=device)
-    held = D.parse_holdout(m, ["lift_mm_s=80", "rpm=40"])
-    res = D.diagnose(m, fwd, free=["mu_r"], holdout=held, n_rep=3, n_probe=2)
-    D.write_report(m, res, out / name)
+    fwd = discrepancy.TwinForward(m, PRESETS, fixed=fixed, cache=cache / name, device=device)
+    held = discrepancy.parse_holdout(m, ["lift_mm_s=80", "rpm=40"])
+    res = discrepancy.diagnose(m, fwd, free=["mu_r"], holdout=held, n_rep=3, n_probe=2)
+    discrepancy.write_report(m, res, out / name)
     first = res["candidates"][0]["name"] if res["candidates"] else None
     row = {"case": name, "hidden": hidden, "expected": expect, "chosen": res["chosen"],
            "ranked_first": first, "p_value_base": res["p_value_base"],

@@ -12,7 +12,7 @@ then runs the rest of the procedure from that identical state, with the same par
 material (E, nu, rho), contact law (hertz, tangential history, CDT rolling friction,
 SJKR cohesion between particles, no wall cohesion), time step, neighbour skin (the
 engine's default, a quarter of the mean diameter), geometry (finite walls as STL meshes
-written by :mod:`demwarp.liggghts`), sink box, lift speed and sampling.  The LIGGGHTS
+written by :mod:`twins.liggghts`), sink box, lift speed and sampling.  The LIGGGHTS
 results are reduced with the twins' own measures (:func:`twins.measure.heap_angle`,
 :func:`twins.measure.mass_flow_rate`), so only the physics (and the wall geometry's
 faceting) differs.  Seeds give different fills, so each seed is a paired comparison.
@@ -20,11 +20,11 @@ faceting) differs.  Seeds give different fills, so each seed is a paired compari
 * heap: tube lifted from the settled fill until its bottom edge is ``clearance`` above
   the heap top (checked every ``check_s``), then the heap settles until the kinetic
   energy per particle is below the twin's rest threshold; LIGGGHTS does the same checks
-  in a deck loop (:func:`demwarp.liggghts.heap_lift_from_state`).
+  in a deck loop (:func:`twins.liggghts.heap_lift_from_state`).
 * flow: "instant" opening; the discharged mass (the box sink under the plate) is
   sampled at the twin's rate for ``record_s``; the twin's early stop (nothing discharged
   for one window, two windows after the opening) is applied to the LIGGGHTS record too
-  (:func:`demwarp.liggghts.orifice_discharge_from_state`).
+  (:func:`twins.liggghts.orifice_discharge_from_state`).
 
 Run at most one of these at a time on a shared 2-core machine: the demwarp twin and
 LIGGGHTS (serial) run one after the other, never together.
@@ -43,8 +43,8 @@ import time
 
 import numpy as np
 
-from demwarp import liggghts as L
-from twins import common as C
+from twins import liggghts
+from twins import common
 from twins import flow, heap, measure
 
 HEAP_SETS = {
@@ -141,7 +141,7 @@ def run_heap_case(preset_name, seeds, sets=HEAP_SETS, keep=None, n_facets=180,
         params = rec["parameters"]
         say(f"[heap] LIGGGHTS {names[w // len(seeds)]} seed {pseeds[w]} ({len(r)} spheres) ...")
         t1 = time.perf_counter()
-        res = L.heap_lift_from_state(
+        res = liggghts.heap_lift_from_state(
             x, r, P.density, st["velocities"], st["spins"], **_material(P, params),
             dt=dt, skin=_skin(r), tube_radius=heap.TUBE_RADIUS, tube_length=length,
             support_radius=heap.SUPPORT_RADIUS, lift_speed=P.lift_speed,
@@ -262,7 +262,7 @@ def run_flow_case(preset_name, seeds, orifices_mm, params=FLOW_SET, keep=None,
             box = (-lim, lim, -lim, lim, -t_pl - 2.0 * d_max, length + 0.05)
             say(f"[flow] LIGGGHTS seed {seeds[i]} D {D:g} mm ({len(r)} spheres) ...")
             t1 = time.perf_counter()
-            res = L.orifice_discharge_from_state(
+            res = liggghts.orifice_discharge_from_state(
                 x, r, P.density, st["velocities"], st["spins"], **_material(P, params),
                 dt=dt, skin=_skin(r), tube_radius=flow.TUBE_RADIUS, tube_length=length,
                 plate_radius=flow.PLATE_RADIUS, orifice_diameter=D * 1e-3,
@@ -364,7 +364,7 @@ def main(argv=None):
     ap.add_argument("--keep", default=None, metavar="DIR",
                     help="keep the LIGGGHTS decks, meshes and logs under DIR")
     args = ap.parse_args(argv)
-    if not L.available():
+    if not liggghts.available():
         print("liggghts executable not found", file=sys.stderr)
         return 2
     out = {"date": time.strftime("%Y-%m-%d"), "machine": platform.processor() or platform.machine(),
@@ -381,7 +381,7 @@ def main(argv=None):
         print_flow(out["flow"])
     if args.json:
         with open(args.json, "w") as fh:
-            json.dump(C.to_jsonable(out), fh, indent=1)
+            json.dump(common.to_jsonable(out), fh, indent=1)
     return 0
 
 

@@ -20,6 +20,7 @@ import time
 import numpy as np
 
 from studies.designs import jenkins2024
+from twins import TWINS
 
 # particle-steps per sample of the paper presets: particles x simulated time / dt
 PAPER_COST = {
@@ -39,16 +40,9 @@ def run_twin(twin: str, preset: str, n: int, device: str):
     rows = X[np.linspace(0, len(X) - 1, n).astype(int)]
     sets = [dict(zip(names, map(float, r))) for r in rows]
     t0 = time.perf_counter()
-    if twin == "heap":
-        from twins.heap import run_heap_batch as fn
-        recs = fn(sets, preset=preset, seeds=0, device=device)
-    elif twin == "flow":
-        from twins.flow import run_flow_batch as fn
-        recs = fn(sets, preset=preset, seeds=0, device=device,
-                  orifice_mm=list(spec.conditions["orifice_mm"]))
-    else:
-        from twins.drum import run_drum_batch as fn
-        recs = fn(sets, rpm=list(spec.conditions["rpm"]), preset=preset, seeds=0, device=device)
+    model = TWINS[twin]
+    recs = model.run_batch(sets, conditions=dict(spec.conditions) or None, preset=preset,
+                           seeds=0, device=device)
     wall = time.perf_counter() - t0
     worlds = {"heap": 1, "flow": len(spec.conditions.get("orifice_mm", [1])),
               "drum": len(spec.conditions.get("rpm", [1]))}[twin]

@@ -1,10 +1,12 @@
 """demwarp: discrete element method in NVIDIA Warp (engine package).
 
-Materials and contact laws (:mod:`demwarp.materials`), the static model of a batch of
+Materials and contact-law parameters (:mod:`demwarp.materials`), contact sub-models by
+family and their registry (:mod:`demwarp.contact`), the static Model of a batch of
 worlds with its analytic walls (:mod:`demwarp.model`), the Warp kernels
-(:mod:`demwarp.kernels`), the state and simulation loop (:mod:`demwarp.simulation`),
-snapshots (:mod:`demwarp.io`), validation (:mod:`demwarp.validate`) and the LIGGGHTS
-reference runner (:mod:`demwarp.liggghts`).
+(:mod:`demwarp.kernels`), State, Control, Solver and Simulation
+(:mod:`demwarp.simulation`) and snapshots (:mod:`demwarp.io`).  It knows nothing of
+instruments: the validation rigs and the LIGGGHTS reference runner live in
+:mod:`twins.validation` and :mod:`twins.liggghts`.
 """
 
 import warp as _wp

@@ -54,10 +54,12 @@ from the test file alone).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import warp as wp
+
+from .materials import PARAMETERS, Parameter
 
 # dashpot prefactor 2 sqrt(5/6) of the Hertz-Mindlin damping
 DAMPING_FACTOR = 2.0 * math.sqrt(5.0 / 6.0)
@@ -74,24 +76,6 @@ SIGNATURES = {
                 "gap (p, gap, rstar) -> F beyond contact (sub-models with a reach)",
     "body": "(p, gravity, v, r, m) -> force on the particle",
 }
-
-
-@dataclass(frozen=True)
-class Parameter:
-    """A parameter a sub-model reads: ``name`` (as in :class:`ContactLaw` and on the
-    command line), ``unit`` (UDUNITS spelling, as in netCDF attributes), ``null`` (the
-    value at which the sub-model gives back the base model), ``range`` (lo, hi; None for
-    unbounded), ``meaning`` (one line)."""
-
-    name: str
-    unit: str
-    null: float | None
-    range: tuple
-    meaning: str
-
-    def as_dict(self) -> dict:
-        return {"name": self.name, "unit": self.unit, "null": self.null,
-                "range": list(self.range), "meaning": self.meaning}
 
 
 @dataclass(frozen=True)
@@ -358,10 +342,7 @@ def air_drag(p: Any, g: Any, v: Any, r: Any, m: Any):
 # ----------------------------------------------------------------------------------
 # the registry rows
 # ----------------------------------------------------------------------------------
-_E = Parameter("restitution", "1", None, (0.0, 1.0), "coefficient of restitution e, in (0, 1]")
-_MU_S = Parameter("mu_s", "1", None, (0.0, None), "sliding (Coulomb) friction coefficient")
-_MU_R = Parameter("mu_r", "1", None, (0.0, None), "CDT rolling friction coefficient")
-_CED = Parameter("ced", "J m-3", 0.0, (0.0, None), "SJKR cohesive energy density")
+_E, _MU_S, _MU_R, _CED = (PARAMETERS[n] for n in ("restitution", "mu_s", "mu_r", "ced"))
 
 register("normal", "hertz", hertz, fields=("effective_youngs",), base=True,
          summary="Hertz spring kn = 4/3 Y* sqrt(R* dn) with the restitution dashpot")
@@ -369,8 +350,7 @@ register("damping", "restitution", restitution, fields=("beta",), parameters=(_E
          summary="constant restitution e: beta = ln e / sqrt(ln^2 e + pi^2)")
 register("damping", "velocity_restitution", velocity_restitution,
          fields=("beta", "restitution", "restitution_slope"),
-         parameters=(_E, Parameter("restitution_slope", "s m-1", 0.0, (0.0, None),
-                                   "e(v) = e / (1 + s |v_n|), v_n the normal relative speed")),
+         parameters=(_E, PARAMETERS["restitution_slope"]),
          summary="velocity-dependent restitution e / (1 + s |v_n|)")
 register("tangential", "mindlin", mindlin, fields=("effective_shear", "mu_s"), parameters=(_MU_S,),
          history=1, base=True,
@@ -379,8 +359,7 @@ register("rolling", "cdt", cdt, fields=("mu_r",), parameters=(_MU_R,), base=True
          at_wall="the particle's own spin, lever R - dn/2 (LIGGGHTS 3.8)",
          summary="constant directional torque mu_r kn dn R*")
 register("rolling", "cdt_epsd", cdt_epsd, fields=("mu_r", "rolling_damping"),
-         parameters=(_MU_R, Parameter("rolling_damping", "1", 0.0, (0.0, None),
-                                      "viscous rolling damping ratio eta_r of the EPSD model")),
+         parameters=(_MU_R, PARAMETERS["rolling_damping"]),
          at_wall="as CDT, with I_r = 7/5 m R^2 of the particle",
          summary="CDT plus the EPSD viscous rolling dashpot (Ai et al. 2011)")
 register("cohesion", "sjkr", {"pair": sjkr_pair, "wall": sjkr_wall}, fields=("ced",),
@@ -389,13 +368,11 @@ register("cohesion", "sjkr", {"pair": sjkr_pair, "wall": sjkr_wall}, fields=("ce
          summary="simplified JKR: CED times the contact area, in contact only")
 register("cohesion", "sjkr_range", {"pair": sjkr_pair, "wall": sjkr_wall, "gap": bridge_gap},
          fields=("ced", "cohesion_range"),
-         parameters=(_CED, Parameter("cohesion_range", "1", 0.0, (0.0, None),
-                                     "range of cohesion beyond contact, fraction of R*")),
+         parameters=(_CED, PARAMETERS["cohesion_range"]),
          reach="cohesion_range", at_wall="SJKR alone (no bridge at walls)",
          summary="SJKR plus a bridge CED pi R* dc (1 - gap/dc) out to dc = range R*")
 register("body", "gravity", gravity, base=True, summary="weight m g")
 register("body", "air_drag", air_drag, fields=("air_drag",),
-         parameters=(Parameter("air_drag", "1", 0.0, (0.0, None),
-                               "interstitial air drag, multiple of still air's at 20 C"),),
+         parameters=(PARAMETERS["air_drag"],),
          at_wall="a body force: no wall contact",
          summary="weight plus Schiller-Naumann drag of still air")

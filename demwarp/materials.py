@@ -77,8 +77,92 @@ def damping_beta(restitution: float) -> float:
 
 
 @dataclass(frozen=True)
+class Parameter:
+    """An entry of the parameter catalogue.
+
+    ``name`` (as in :class:`ContactLaw`, designs, datasets and, with dashes, on the
+    command line), ``unit`` (UDUNITS spelling, as in netCDF attributes), ``null`` (for a
+    model extension, the value at which it is the base model; None for a base
+    parameter), ``range`` (lo, hi) of allowed values (None: unbounded; lo itself excluded
+    where ``low_open``), ``meaning`` (one line, also the datasets' ``long_name``),
+    ``default`` (None: the null value), ``search`` (default bounds of a design or a
+    calibration; None: the range).
+    """
+
+    name: str
+    unit: str
+    null: float | None
+    range: tuple
+    meaning: str
+    default: float | None = None
+    search: tuple | None = None
+    low_open: bool = False
+
+    def __post_init__(self):
+        if self.default is None:
+            object.__setattr__(self, "default", self.null)
+        if self.search is None:
+            object.__setattr__(self, "search", tuple(self.range))
+
+    @property
+    def kind(self) -> str:
+        return "base" if self.null is None else "extension"
+
+    def check(self, value) -> float:
+        """``value`` as a float, or a ValueError naming the parameter, the value and the
+        allowed range."""
+        v = finite_number(self.name, value)
+        lo, hi = self.range
+        bad = lo is not None and (v <= lo if self.low_open else v < lo)
+        bad = bad or (hi is not None and v > hi)
+        if bad:
+            if hi is None:
+                allowed = f"> {lo:g}" if self.low_open else f">= {lo:g}"
+            else:
+                allowed = f"in {'(' if self.low_open else '['}{lo:g}, {hi:g}]"
+            raise ValueError(f"{self.name} must be {allowed}, got {value!r}")
+        return v
+
+    def as_dict(self) -> dict:
+        return {"name": self.name, "unit": self.unit, "null": self.null,
+                "range": list(self.range), "meaning": self.meaning}
+
+
+PARAMETERS = {p.name: p for p in (
+    Parameter("restitution", "1", None, (0.0, 1.0), "coefficient of restitution", 0.5,
+              (0.1, 0.9), low_open=True),
+    Parameter("mu_s", "1", None, (0.0, None), "sliding friction coefficient", 0.5, (0.05, 1.0)),
+    Parameter("mu_r", "1", None, (0.0, None), "rolling friction coefficient (CDT)", 0.1,
+              (0.0, 0.5)),
+    Parameter("ced", "J m-3", None, (0.0, None), "cohesive energy density (SJKR)", 0.0,
+              (0.0, 1.0e5)),
+    Parameter("wall_friction", "1", 1.0, (0.0, None),
+              "particle-wall mu_s and mu_r as a multiple of the particle-particle ones",
+              search=(0.05, 2.0)),
+    Parameter("wall_ced", "J m-3", 0.0, (0.0, None),
+              "particle-wall SJKR cohesive energy density", search=(0.0, 1.0e5)),
+    Parameter("rolling_damping", "1", 0.0, (0.0, None),
+              "viscous rolling damping ratio eta_r of the EPSD model", search=(0.0, 1.0)),
+    Parameter("cohesion_range", "1", 0.0, (0.0, None),
+              "range of cohesion beyond contact, as a fraction of R*", search=(0.0, 0.3)),
+    Parameter("restitution_slope", "s m-1", 0.0, (0.0, None),
+              "velocity-dependent restitution e / (1 + s |v_n|)", search=(0.0, 5.0)),
+    Parameter("air_drag", "1", 0.0, (0.0, None),
+              "interstitial air drag, a multiple of still air's at 20 C", search=(0.0, 200.0)),
+)}
+"""The engine's parameter catalogue: the fields of :class:`ContactLaw` (the twins add
+the size distribution's ``psd_width``, :data:`twins.common.PARAMETERS`)."""
+
+EXTENSIONS = {name: p.null for name, p in PARAMETERS.items() if p.null is not None}
+"""Null value of every contact-law extension of :class:`ContactLaw`."""
+
+
+@dataclass(frozen=True)
 class ContactLaw:
     """Parameters of one contact pair type (particle-particle or particle-wall).
+
+    Every field but ``cohesion`` and ``extra`` is an entry of :data:`PARAMETERS` (unit,
+    range, meaning) and is checked against it.
 
     Base model (style ``hertz/mindlin/cdt/sjkr``, the reference study's):
 
@@ -129,11 +213,8 @@ class ContactLaw:
     extra: dict = field(default_factory=dict, hash=False)
 
     def __post_init__(self):
-        e = finite_number("restitution", self.restitution)
-        _check(0.0 < e <= 1.0, f"restitution must be in (0, 1], got {self.restitution!r}")
-        for name in ("mu_s", "mu_r", "ced", *EXTENSIONS):
-            v = finite_number(name, getattr(self, name))
-            _check(v >= 0.0, f"{name} must be >= 0, got {getattr(self, name)!r}")
+        for name, parameter in PARAMETERS.items():
+            parameter.check(getattr(self, name))
         for name, value in self.extra.items():
             _check(not hasattr(self, name),
                    f"extra parameter {name!r} is a field of ContactLaw: set it directly")
@@ -164,11 +245,6 @@ class ContactLaw:
 
     def with_(self, **changes) -> "ContactLaw":
         return replace(self, **changes)
-
-
-EXTENSIONS = {"wall_friction": 1.0, "wall_ced": 0.0, "rolling_damping": 0.0,
-              "cohesion_range": 0.0, "restitution_slope": 0.0, "air_drag": 0.0}
-"""Null value of every contact-law extension of :class:`ContactLaw`."""
 
 
 def wall_law_from(particle_law: ContactLaw, cohesion: bool = False) -> ContactLaw:

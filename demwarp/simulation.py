@@ -1,4 +1,6 @@
-"""State (the arrays that change) and the simulation loop.
+"""State (the arrays that change), Control (wall motion per world), the Solver (the
+step) and Simulation, which holds one of each for a Model, in the manner of NVIDIA Warp's
+and Newton's simulators.
 
 One step (velocity Verlet, as LIGGGHTS' nve/sphere):
 
@@ -24,7 +26,7 @@ import numpy as np
 import warp as wp
 
 from . import contact
-from . import kernels as K
+from . import kernels
 from .materials import check_time_step, time_step_limits
 from .model import Model
 
@@ -66,8 +68,8 @@ class State:
         self.packed = wp.zeros(n, dtype=wp.vec3, device=device)
         self.wall_hist = wp.zeros(max(model.n_walls, 1) * n, dtype=V, device=device)
         self.step = wp.zeros(1, dtype=int, device=device)
-        flags = np.zeros(K.N_FLAGS, dtype=np.int32)
-        flags[K.FLAG_BAD_PARTICLE] = K.INT_MAX
+        flags = np.zeros(kernels.N_FLAGS, dtype=np.int32)
+        flags[kernels.FLAG_BAD_PARTICLE] = kernels.INT_MAX
         self.flags = wp.array(flags, dtype=int, device=device)
         self.rebuild = wp.ones(1, dtype=int, device=device)
         self.allocate_neighbors(capacity, device, V)
@@ -102,16 +104,87 @@ class State:
         return k * self.n + i if cuda else k + i * capacity
 
 
-class Simulation:
-    """A batch of worlds stepping together on one device.
+class Control:
+    """Wall motion per world: the walls as they move (host records, the Model keeps the
+    initial ones) and the device array the force kernel reads.  :meth:`set_wall`
+    changes a wall in place, so a captured CUDA graph keeps reading the same array and
+    stays valid."""
+
+    def __init__(self, model: Model, kern, device):
+        self.model = model
+        self.kern = kern
+        self.device = device
+        self.world_walls = [list(w.walls) for w in model.worlds]
+        self.structs = [self._struct(walls[k] if k < len(walls) else None, 0)
+                        for walls in self.world_walls for k in range(model.n_walls)]
+        if not self.structs:
+            self.structs = [self._struct(None, 0)]
+        self.walls = wp.array(self.structs, dtype=kern.Wall, device=device)
+
+    def _struct(self, wall, step0: int):
+        """The kernel's Wall struct of ``wall`` (None: an empty slot) from step ``step0``."""
+        S, V = self.kern.scalar, self.kern.vec
+        s = self.kern.Wall()
+        if wall is None:
+            s.kind = kernels.WALL_NONE
+            s.axis = V(0.0, 0.0, 1.0)
+            return s
+        s.kind = kernels.WALL_ANNULUS if wall.kind == "annulus" else kernels.WALL_CYLINDER
+        s.origin = V(*[float(c) for c in wall.origin])
+        s.axis = V(*[float(c) for c in wall.axis])
+        s.radius = S(wall.radius)
+        s.inner = S(wall.inner_radius)
+        s.length = S(wall.length)
+        s.velocity = V(*[float(c) for c in wall.velocity])
+        s.omega = S(wall.omega)
+        s.step0 = int(step0)
+        return s
+
+    def wall_origin(self, world: int, k: int, step: int, dt: float) -> np.ndarray:
+        """Position of wall slot k's origin in ``world`` at ``step``."""
+        s = self.structs[world * self.model.n_walls + k]
+        origin = np.array([s.origin[0], s.origin[1], s.origin[2]], dtype=float)
+        velocity = np.array([s.velocity[0], s.velocity[1], s.velocity[2]], dtype=float)
+        return origin + velocity * (step - s.step0) * dt
+
+    def set_wall(self, k: int, world: int | None, step: int, dt: float, *, velocity=None,
+                 rpm=None, inner_radius=None, radius=None, origin=None):
+        """Change wall slot k (in one world or all) from ``step`` on; the wall keeps the
+        position it has reached unless ``origin`` is given."""
+        worlds = range(self.model.n_worlds) if world is None else [world]
+        for w in worlds:
+            walls = self.world_walls[w]
+            if not 0 <= k < len(walls):
+                raise ValueError(f"world {w} has no wall slot {k}")
+            now = (self.wall_origin(w, k, step, dt) if origin is None
+                   else np.asarray(origin, float))
+            changes = {"origin": now}
+            if velocity is not None:
+                changes["velocity"] = np.asarray(velocity, float)
+            if rpm is not None:
+                changes["rpm"] = float(rpm)
+            if inner_radius is not None:
+                changes["inner_radius"] = float(inner_radius)
+            if radius is not None:
+                changes["radius"] = float(radius)
+            walls[k] = walls[k].moved(**changes)
+            self.structs[w * self.model.n_walls + k] = self._struct(walls[k], step)
+        wp.copy(self.walls, wp.array(self.structs, dtype=self.kern.Wall, device=self.device))
+
+
+class Solver:
+    """The step of a Model (velocity Verlet with the composed force kernel, neighbour
+    list with skin, hashed grid, optional CUDA graphs): ``solver.step(state, control,
+    dt, n)``.
 
     Parameters: ``dt`` (default: :attr:`TimeStepLimits.default`, 0.2 Rayleigh times;
     refused above the stability limit; :func:`demwarp.materials.stable_time_step` lowers a
-    requested step to it), ``skin`` [m] (default a quarter of the mean
-    diameter), ``precision`` "float32" (default) or "float64", ``max_speed`` [m/s] beyond
-    which a particle counts as a runaway, ``impact_speed`` [m/s] for the contact-time
-    check, ``check_every`` steps between the host's sanity checks, ``graph`` to capture
-    steps in CUDA graphs (default on CUDA devices).
+    requested step to it), ``skin`` [m] (default a quarter of the mean diameter),
+    ``precision`` "float32" (default) or "float64", ``max_speed`` [m/s] beyond which a
+    particle counts as a runaway, ``impact_speed`` [m/s] for the contact-time check,
+    ``check_every`` steps between the host's sanity checks, ``graph`` to capture steps in
+    CUDA graphs (default on CUDA devices).  The launches are recorded for one state and
+    one control at a time (recorded again when others are passed).
     """
 
     def __init__(self, model: Model, *, dt: float | None = None, skin: float | None = None,
@@ -120,7 +193,7 @@ class Simulation:
                  check_every: int = 200, graph: bool | None = None):
         self.model = model
         self.device = wp.get_device(device)
-        self.kern = K.kernels_for(precision)
+        self.kern = kernels.kernels_for(precision)
         self.precision = precision
         r_min = float(model.radius.min())
         r_max = float(model.radius.max())
@@ -145,48 +218,39 @@ class Simulation:
         reach = contact.reach_parameter(model.submodels)
         self.reach = 0.0 if reach is None else \
             max(w.law.value(reach) for w in model.worlds) * 0.5 * r_max
-        self.force_kernel, self.Parameters = K.contact_kernel(precision, model.submodels)
-        self.state = State(model, self.kern, self.device,
-                           _neighbor_capacity(r_min, r_max, self.skin + self.reach))
-        self._setup_worlds()
+        self.force_kernel, self.Parameters = kernels.contact_kernel(precision, model.submodels)
+        self.capacity = _neighbor_capacity(r_min, r_max, self.skin + self.reach)
+        self._setup_parameters()
+        self._setup_world_offsets()
         self._setup_grid(r_min, r_max)
         self.use_graph = self.device.is_cuda if graph is None else bool(graph)
         self._graph = None
+        self._bound = None
         self.graph_steps = 25
         self.rebuilds = 0
-        self.wall_s = 0.0
-        self._record_launches()
-        self._rebuild_eager()
 
     # ------------------------------------------------------------------ set-up
-    def _setup_worlds(self):
-        m, kern, dev = self.model, self.kern, self.device
-        # the walls as they move in this simulation (the Model keeps the initial ones)
-        self.world_walls = [list(w.walls) for w in m.worlds]
-        V = kern.vec
+    def _setup_parameters(self):
+        m, dev = self.model, self.device
         pair = [self._parameters(m.pair_law_values(w)) for w in range(m.n_worlds)]
         self.pair_params = wp.array(pair, dtype=self.Parameters, device=dev)
-        self._wall_structs = []
-        laws = []
-        for w in range(m.n_worlds):
-            for k in range(m.n_walls):
-                walls = m.worlds[w].walls
-                self._wall_structs.append(self._wall(walls[k] if k < len(walls) else None, 0))
-                laws.append(self._parameters(m.wall_law_values(w, k)))
-        if not laws:
-            laws = [self._parameters(m.wall_law_values(0, 0))]
-            self._wall_structs = [self._wall(None, 0)]
-        self.walls = wp.array(self._wall_structs, dtype=kern.Wall, device=dev)
-        self.wall_params = wp.array(laws, dtype=self.Parameters, device=dev)
-        self.sink_lo = wp.array(m.box_lo, dtype=V, device=dev)
-        self.sink_hi = wp.array(m.box_hi, dtype=V, device=dev)
-        # worlds side by side in space for one hash grid
+        walls = [self._parameters(m.wall_law_values(w, k))
+                 for w in range(m.n_worlds) for k in range(m.n_walls)]
+        if not walls:
+            walls = [self._parameters(m.wall_law_values(0, 0))]
+        self.wall_params = wp.array(walls, dtype=self.Parameters, device=dev)
+        self.sink_lo = wp.array(m.box_lo, dtype=self.kern.vec, device=dev)
+        self.sink_hi = wp.array(m.box_hi, dtype=self.kern.vec, device=dev)
+
+    def _setup_world_offsets(self):
+        """Worlds side by side in space for one hash grid."""
+        m = self.model
         extent = (m.box_hi - m.box_lo).max(axis=0) + 2.0 * (2.0 * float(m.radius.max()) + 1.0)
         side = int(math.ceil(m.n_worlds ** (1.0 / 3.0) - 1e-9))
         idx = np.arange(m.n_worlds)
         lattice = np.stack([idx % side, (idx // side) % side, idx // (side * side)], axis=1)
         offset = lattice * extent - m.box_lo
-        self.world_offset = wp.array(offset.astype(np.float32), dtype=wp.vec3, device=dev)
+        self.world_offset = wp.array(offset.astype(np.float32), dtype=wp.vec3, device=self.device)
 
     def _setup_grid(self, r_min: float, r_max: float, bucket_size: int | None = None):
         """Hashed uniform grid: cells one interaction range (2 r_max + skin) wide, a
@@ -202,6 +266,7 @@ class Simulation:
         self.bucket_mask = n_buckets - 1
         self.bucket_count = wp.zeros(n_buckets, dtype=int, device=self.device)
         self.bucket_items = wp.zeros(n_buckets * bucket_size, dtype=int, device=self.device)
+        self._bound = None
 
     def _parameters(self, values: dict):
         """The parameter struct of one pair type, from the Model's values (by field)."""
@@ -214,194 +279,210 @@ class Simulation:
             setattr(params, name, S(values[name]))
         return params
 
-    def _wall(self, wall, step0: int, origin=None):
-        kern = self.kern
-        S, V = kern.scalar, kern.vec
-        s = kern.Wall()
-        if wall is None:
-            s.kind = K.WALL_NONE
-            s.axis = V(0.0, 0.0, 1.0)
-            return s
-        s.kind = K.WALL_ANNULUS if wall.kind == "annulus" else K.WALL_CYLINDER
-        o = wall.origin if origin is None else origin
-        s.origin = V(*[float(c) for c in o])
-        s.axis = V(*[float(c) for c in wall.axis])
-        s.radius = S(wall.radius)
-        s.inner = S(wall.inner_radius)
-        s.length = S(wall.length)
-        s.velocity = V(*[float(c) for c in wall.velocity])
-        s.omega = S(wall.omega)
-        s.step0 = int(step0)
-        return s
+    def new_state(self) -> State:
+        """A State of the Model's initial particles on this solver's device, with its
+        neighbour list built."""
+        state = State(self.model, self.kern, self.device, self.capacity)
+        self.rebuild_neighbors(state)
+        return state
 
-    # ------------------------------------------------------------------ walls in time
-    def wall_origin(self, world: int, k: int) -> np.ndarray:
-        """Current position of wall slot k's origin in ``world``."""
-        s = self._wall_structs[world * self.model.n_walls + k]
-        o = np.array([s.origin[0], s.origin[1], s.origin[2]], dtype=float)
-        vel = np.array([s.velocity[0], s.velocity[1], s.velocity[2]], dtype=float)
-        return o + vel * (self.steps - s.step0) * self.dt
-
-    def set_wall(self, k: int, world: int | None = None, *, velocity=None, rpm=None,
-                 inner_radius=None, radius=None, origin=None):
-        """Change wall slot k (in one world or all) from now on; the wall keeps the
-        position it has reached unless ``origin`` is given."""
-        worlds = range(self.model.n_worlds) if world is None else [world]
-        step = self.steps
-        for w in worlds:
-            walls = self.world_walls[w]
-            if not 0 <= k < len(walls):
-                raise ValueError(f"world {w} has no wall slot {k}")
-            now = self.wall_origin(w, k) if origin is None else np.asarray(origin, float)
-            changes = {"origin": now}
-            if velocity is not None:
-                changes["velocity"] = np.asarray(velocity, float)
-            if rpm is not None:
-                changes["rpm"] = float(rpm)
-            if inner_radius is not None:
-                changes["inner_radius"] = float(inner_radius)
-            if radius is not None:
-                changes["radius"] = float(radius)
-            walls[k] = walls[k].moved(**changes)
-            self._wall_structs[w * self.model.n_walls + k] = self._wall(walls[k], step)
-        self.walls = wp.array(self._wall_structs, dtype=self.kern.Wall, device=self.device)
-        self._record_launches()
+    def new_control(self) -> Control:
+        """A Control of the Model's initial walls on this solver's device."""
+        return Control(self.model, self.kern, self.device)
 
     # ------------------------------------------------------------------ stepping
-    def _record_launches(self):
-        st, kern, dev = self.state, self.kern, self.device
+    def _bind(self, state: State, control: Control):
+        """Record the launches for ``state`` and ``control`` (once per pair)."""
+        key = (id(state), id(control), state.capacity, id(state.nbr[1]))
+        if self._bound == key:
+            return
+        kern, dev = self.kern, self.device
         S = kern.scalar
         dt = S(self.dt)
         self._graph = None
-        self._begin = wp.launch(kern.integrate_begin, st.n, device=dev, record_cmd=True,
-                                inputs=[st.x, st.v, st.w, st.f, st.t, st.inv_mass,
-                                        st.inv_inertia, st.active, dt, st.step])
-        self._end = wp.launch(kern.integrate_end, st.n, device=dev, record_cmd=True,
-                              inputs=[st.x, st.v, st.w, st.f, st.t, st.inv_mass,
-                                      st.inv_inertia, st.active, st.world, st.x_ref,
-                                      S(0.5 * self.skin), self.sink_lo, self.sink_hi,
-                                      S(self.max_speed), dt, st.step, st.removed_step,
-                                      st.flags, st.rebuild])
+        self._begin = wp.launch(kern.integrate_begin, state.n, device=dev, record_cmd=True,
+                                inputs=[state.x, state.v, state.w, state.f, state.t,
+                                        state.inv_mass, state.inv_inertia, state.active, dt,
+                                        state.step])
+        self._end = wp.launch(kern.integrate_end, state.n, device=dev, record_cmd=True,
+                              inputs=[state.x, state.v, state.w, state.f, state.t,
+                                      state.inv_mass, state.inv_inertia, state.active,
+                                      state.world, state.x_ref, S(0.5 * self.skin),
+                                      self.sink_lo, self.sink_hi, S(self.max_speed), dt,
+                                      state.step, state.removed_step, state.flags,
+                                      state.rebuild])
         self._forces = wp.launch(
-            self.force_kernel, st.n, device=dev, record_cmd=True,
-            inputs=[st.x, st.v, st.w, st.radius, st.mass, st.world, st.active, *st.nbr,
-                    *st.strides, self.pair_params, self.walls, self.wall_params, st.wall_hist,
-                    self.model.n_walls, kern.vec(*self.model.gravity), dt,
-                    wp.float64(self.dt), st.step, st.f, st.t])
+            self.force_kernel, state.n, device=dev, record_cmd=True,
+            inputs=[state.x, state.v, state.w, state.radius, state.mass, state.world,
+                    state.active, *state.nbr, *state.strides, self.pair_params,
+                    control.walls, self.wall_params, state.wall_hist, self.model.n_walls,
+                    kern.vec(*self.model.gravity), dt, wp.float64(self.dt), state.step,
+                    state.f, state.t])
+        self._state = state
+        self._bound = key
 
-    def _build_neighbors(self):
+    def _build_neighbors(self, state: State):
         """Bin the particles and build the neighbour list into the scratch buffers."""
-        st, kern, dev = self.state, self.kern, self.device
-        wp.launch(kern.pack_positions, st.n, inputs=[st.x, st.world, self.world_offset,
-                                                     st.packed], device=dev)
+        kern, dev = self.kern, self.device
+        wp.launch(kern.pack_positions, state.n, device=dev,
+                  inputs=[state.x, state.world, self.world_offset, state.packed])
         self.bucket_count.zero_()
         grid = [self.inv_cell, self.bucket_mask, self.bucket_size, self.bucket_count,
                 self.bucket_items]
-        wp.launch(kern.bin_particles, st.n, device=dev,
-                  inputs=[st.packed, st.active, *grid[:3], *grid[3:], st.flags])
-        wp.launch(kern.build_neighbor_list, st.n, device=dev,
-                  inputs=[st.packed, *grid, st.x, st.radius, st.world, st.active,
-                          kern.scalar(self.skin + self.reach), st.capacity, *st.strides, *st.nbr,
-                          *st.scratch, st.x_ref, st.flags, st.rebuild])
+        wp.launch(kern.bin_particles, state.n, device=dev,
+                  inputs=[state.packed, state.active, *grid[:3], *grid[3:], state.flags])
+        wp.launch(kern.build_neighbor_list, state.n, device=dev,
+                  inputs=[state.packed, *grid, state.x, state.radius, state.world,
+                          state.active, kern.scalar(self.skin + self.reach), state.capacity,
+                          *state.strides, *state.nbr, *state.scratch, state.x_ref,
+                          state.flags, state.rebuild])
 
     def _rebuild(self):
         """Build the neighbour list, then copy it in place: kernels and copies only, so
         that it also runs as a conditional node of a CUDA graph."""
-        self._build_neighbors()
-        for dst, src in zip(self.state.nbr, self.state.scratch):
+        self._build_neighbors(self._state)
+        for dst, src in zip(self._state.nbr, self._state.scratch):
             wp.copy(dst, src)
 
-    def _rebuild_eager(self):
+    def rebuild_neighbors(self, state: State):
         """Rebuild outside a graph; if the list or a grid bucket overflowed, grow it and
         build again from the untouched previous list (and its histories)."""
-        st = self.state
         while True:
-            self._build_neighbors()
-            flags = st.flags.numpy()
-            if not (flags[K.FLAG_OVERFLOW] or flags[K.FLAG_CELL_OVERFLOW]):
-                for dst, src in zip(st.nbr, st.scratch):
+            self._build_neighbors(state)
+            flags = state.flags.numpy()
+            if not (flags[kernels.FLAG_OVERFLOW] or flags[kernels.FLAG_CELL_OVERFLOW]):
+                for dst, src in zip(state.nbr, state.scratch):
                     wp.copy(dst, src)
                 self.rebuilds += 1
                 return
-            if max(st.capacity, self.bucket_size) >= 512:
+            if max(state.capacity, self.bucket_size) >= 512:
                 raise SimulationError("neighbour list or grid cell overflow at 512 particles")
-            if flags[K.FLAG_CELL_OVERFLOW]:
+            if flags[kernels.FLAG_CELL_OVERFLOW]:
                 self._setup_grid(float(self.model.radius.min()), self.r_max,
                                  2 * self.bucket_size)
-            if flags[K.FLAG_OVERFLOW]:
-                keep = [a.numpy().copy() for a in st.nbr]
-                st.allocate_neighbors(2 * st.capacity, self.device, self.kern.vec, keep)
-            flags[K.FLAG_OVERFLOW] = flags[K.FLAG_CELL_OVERFLOW] = 0
-            st.flags.assign(flags)
-            st.rebuild.fill_(1)
-            self._record_launches()
+            if flags[kernels.FLAG_OVERFLOW]:
+                keep = [a.numpy().copy() for a in state.nbr]
+                state.allocate_neighbors(2 * state.capacity, self.device, self.kern.vec, keep)
+                self.capacity = state.capacity
+            flags[kernels.FLAG_OVERFLOW] = flags[kernels.FLAG_CELL_OVERFLOW] = 0
+            state.flags.assign(flags)
+            state.rebuild.fill_(1)
+            self._bound = None
 
-    def _one_step(self, capturing: bool):
-        st = self.state
+    def _one_step(self, state: State, control: Control, capturing: bool):
         self._begin.launch()
         if capturing:
-            wp.capture_if(st.rebuild, on_true=self._rebuild)
-        elif st.rebuild.numpy()[0]:
-            self._rebuild_eager()
+            wp.capture_if(state.rebuild, on_true=self._rebuild)
+        elif state.rebuild.numpy()[0]:
+            self.rebuild_neighbors(state)
+            self._bind(state, control)
         self._forces.launch()
         self._end.launch()
 
-    def step(self, n: int = 1):
-        """Advance ``n`` steps, checking for NaN / runaways every ``check_every`` steps."""
+    def step(self, state: State, control: Control, dt: float | None = None, n: int = 1):
+        """Advance ``state`` by ``n`` steps of ``dt`` (the solver's step; another is
+        refused, since the launches and graphs are recorded with it), checking for NaN
+        and runaways every ``check_every`` steps."""
+        if dt is not None and dt != self.dt:
+            raise ValueError(f"this solver steps at dt = {self.dt!r} s, got {dt!r}; build a "
+                             f"Solver for another step")
         n = int(n)
         if n < 0:
             raise ValueError(f"step count must be >= 0, got {n!r}")
-        t0 = _time.perf_counter()
         done = 0
         while done < n:
             chunk = min(self.check_every, n - done)
-            self._advance(chunk)
+            self._advance(state, control, chunk)
             done += chunk
-            self._check()
+            self.check(state)
         wp.synchronize_device(self.device)
-        self.wall_s += _time.perf_counter() - t0
 
-    def _advance(self, k: int):
+    def _advance(self, state: State, control: Control, k: int):
         """k steps: whole CUDA graphs of ``graph_steps`` steps, the rest eagerly."""
+        self._bind(state, control)
         rest = k
         if self.use_graph:
             full, rest = divmod(k, self.graph_steps)
             if full and self._graph is None:
-                if self.state.rebuild.numpy()[0]:
-                    self._rebuild_eager()
+                if state.rebuild.numpy()[0]:
+                    self.rebuild_neighbors(state)
+                    self._bind(state, control)
                 with wp.ScopedCapture(device=self.device) as cap:
                     for _ in range(self.graph_steps):
-                        self._one_step(True)
+                        self._one_step(state, control, True)
                 self._graph = cap.graph
             for _ in range(full):
                 wp.capture_launch(self._graph)
         for _ in range(rest):
-            self._one_step(False)
+            self._one_step(state, control, False)
+
+    def check(self, state: State):
+        """Raise SimulationError naming world, step and particle if the state went bad."""
+        flags = state.flags.numpy()
+        if flags[kernels.FLAG_OVERFLOW] or flags[kernels.FLAG_CELL_OVERFLOW]:
+            raise SimulationError(
+                f"neighbour list ({state.capacity} per particle) or grid cell "
+                f"({self.bucket_size}) overflow inside a CUDA graph "
+                f"before step {int(state.step.numpy()[0])}; rerun with graph=False to let "
+                f"the list grow")
+        bad = int(flags[kernels.FLAG_BAD_PARTICLE])
+        if bad != kernels.INT_MAX:
+            w = int(self.model.world[bad])
+            local = bad - int(self.model.world_start[w])
+            v = state.v.numpy()[bad]
+            x = state.x.numpy()[bad]
+            raise SimulationError(
+                f"world {w}, step {int(flags[kernels.FLAG_BAD_STEP])}, particle {local} "
+                f"(global {bad}): velocity {np.round(v, 6).tolist()} m/s at "
+                f"{np.round(x, 6).tolist()} m is not finite or above max_speed "
+                f"{self.max_speed} m/s; the time step {self.dt:.3g} s may be unstable "
+                f"(limit {self.limits.limit:.3g} s)")
+
+
+class Simulation:
+    """A batch of worlds stepping together on one device: a Model with one
+    :class:`Solver`, :class:`State` and :class:`Control`, and read-outs of the state.
+
+    Takes the :class:`Solver`'s parameters.  ``sim.solver``, ``sim.state`` and
+    ``sim.control`` are the parts; ``step``, ``run`` and ``set_wall`` drive them.
+    """
+
+    def __init__(self, model: Model, **solver_options):
+        self.model = model
+        self.solver = Solver(model, **solver_options)
+        self.device = self.solver.device
+        self.kern = self.solver.kern
+        self.precision = self.solver.precision
+        self.dt = self.solver.dt
+        self.limits = self.solver.limits
+        self.state = self.solver.new_state()
+        self.control = self.solver.new_control()
+        self.wall_s = 0.0
+
+    @property
+    def rebuilds(self) -> int:
+        return self.solver.rebuilds
+
+    # ------------------------------------------------------------------ driving
+    def step(self, n: int = 1):
+        """Advance ``n`` steps, checking for NaN / runaways every ``check_every`` steps."""
+        t0 = _time.perf_counter()
+        self.solver.step(self.state, self.control, n=n)
+        self.wall_s += _time.perf_counter() - t0
 
     def run(self, duration: float):
         """Advance by ``duration`` seconds (rounded to whole steps)."""
         self.step(int(round(duration / self.dt)))
 
-    def _check(self):
-        st = self.state
-        flags = st.flags.numpy()
-        if flags[K.FLAG_OVERFLOW] or flags[K.FLAG_CELL_OVERFLOW]:
-            raise SimulationError(
-                f"neighbour list ({st.capacity} per particle) or grid cell "
-                f"({self.bucket_size}) overflow inside a CUDA graph "
-                f"before step {self.steps}; rerun with graph=False to let the list grow")
-        bad = int(flags[K.FLAG_BAD_PARTICLE])
-        if bad != K.INT_MAX:
-            w = int(self.model.world[bad])
-            local = bad - int(self.model.world_start[w])
-            v = st.v.numpy()[bad]
-            x = st.x.numpy()[bad]
-            raise SimulationError(
-                f"world {w}, step {int(flags[K.FLAG_BAD_STEP])}, particle {local} "
-                f"(global {bad}): velocity {np.round(v, 6).tolist()} m/s at "
-                f"{np.round(x, 6).tolist()} m is not finite or above max_speed "
-                f"{self.max_speed} m/s; the time step {self.dt:.3g} s may be unstable "
-                f"(limit {self.limits.limit:.3g} s)")
+    def wall_origin(self, world: int, k: int) -> np.ndarray:
+        """Current position of wall slot k's origin in ``world``."""
+        return self.control.wall_origin(world, k, self.steps, self.dt)
+
+    def set_wall(self, k: int, world: int | None = None, **changes):
+        """Change wall slot k (in one world or all) from now on (``velocity``, ``rpm``,
+        ``inner_radius``, ``radius``, ``origin``); the wall keeps the position it has
+        reached unless ``origin`` is given.  In place: a captured graph stays valid."""
+        self.control.set_wall(k, world, self.steps, self.dt, **changes)
 
     # ------------------------------------------------------------------ read-out
     @property

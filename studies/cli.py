@@ -3,7 +3,7 @@
     demwarp validate [--json] [--quick] [--no-liggghts]
     demwarp models [--json]           (the contact sub-models by family)
     demwarp demo [--particles N] [--device D] [--out DIR]
-    demwarp twin NAME [options]       (NAME: a twin module of ``twins`` with a ``cli``)
+    demwarp twin NAME [options]       (NAME: a twin of the registry ``twins.TWINS``)
     demwarp study run NAME|FILE [--twin T] [--preset P] [--out DIR] [--scheduler ADDR]
                                 [--workers N] [--gpus N] [--limit N] [--device D]
                                 [--batch-size B]
@@ -16,14 +16,13 @@
 from __future__ import annotations
 
 import argparse
-import importlib
 import json
 import sys
 import time
 
 
 def _validate(args) -> int:
-    from demwarp.validate import run_cases
+    from twins.validation import run_cases
 
     rows = run_cases(include_liggghts=not args.no_liggghts, quick=args.quick,
                      device=args.device, precision=args.precision)
@@ -73,8 +72,8 @@ def _demo(args) -> int:
     from pathlib import Path
 
     from demwarp import io
-    from demwarp.liggghts import bed_height, coordination_number
-    from demwarp.validate import poured_bed
+    from twins.liggghts import bed_height, coordination_number
+    from twins.validation import poured_bed
 
     t0 = time.perf_counter()
     _, r, sim = poured_bed(args.particles, args.seed, args.ced, args.settle, device=args.device)
@@ -95,16 +94,14 @@ def _twin(argv) -> int:
     if not argv:
         print("usage: demwarp twin NAME [options]", file=sys.stderr)
         return 2
+    from twins import TWINS
+
     name = argv[0]
-    try:
-        module = importlib.import_module(f"twins.{name}")
-    except ModuleNotFoundError:
-        print(f"demwarp twin: unknown twin {name!r}", file=sys.stderr)
+    if name not in TWINS:
+        print(f"demwarp twin: unknown twin {name!r}; the twins are {', '.join(TWINS)}",
+              file=sys.stderr)
         return 2
-    if not hasattr(module, "cli"):
-        print(f"demwarp twin: twin {name!r} has no command line", file=sys.stderr)
-        return 2
-    return int(module.cli(argv[1:]) or 0)
+    return int(TWINS[name].cli(argv[1:]) or 0)
 
 
 QUICK_SAMPLES = 320
@@ -266,7 +263,7 @@ def _discrepancy(action: str, argv) -> int:
 
     import numpy as np
 
-    from . import discrepancy as D
+    from . import discrepancy
     from .measured import read_measured
 
     args = _discrepancy_parser(action).parse_args(argv)
@@ -281,24 +278,24 @@ def _discrepancy(action: str, argv) -> int:
         preset = args.preset
         if "=" in preset:
             preset = dict(item.split("=", 1) for item in preset.split(","))
-        fixed = dict(D.DEFAULT_FIXED)
+        fixed = dict(discrepancy.DEFAULT_FIXED)
         for item in args.fixed:
             k, _, v = item.partition("=")
             fixed[k] = float(v)
         out = Path(args.out or Path("runs") / f"{action}-{Path(args.measured).stem}")
         log = (lambda msg: print(msg, file=sys.stderr, flush=True))
-        fwd = D.TwinForward(m, preset, fixed=fixed, device=args.device, cache=out,
+        fwd = discrepancy.TwinForward(m, preset, fixed=fixed, device=args.device, cache=out,
                             progress=log)
         if action == "calibrate":
-            cal = D.calibrate(m, fwd, args.free, n_design=args.n_design, n_rep=args.n_rep,
+            cal = discrepancy.calibrate(m, fwd, args.free, n_design=args.n_design, n_rep=args.n_rep,
                               progress=log)
             out.mkdir(parents=True, exist_ok=True)
-            D.calibration_dataset(m, cal).to_netcdf(out / "calibration.nc")
-            summary = D.calibration_summary(cal)
-            summary["residuals"] = D.residual_table(m, cal)
-            summary["structure"] = D.structure_tests(m, cal.residuals(m), cal.use)
-            summary["series"] = D.series_consistency(m, cal)
-            summary["series_overlap"] = D.series_discrepancy(m)
+            discrepancy.calibration_dataset(m, cal).to_netcdf(out / "calibration.nc")
+            summary = discrepancy.calibration_summary(cal)
+            summary["residuals"] = discrepancy.residual_table(m, cal)
+            summary["structure"] = discrepancy.structure_tests(m, cal.residuals(m), cal.use)
+            summary["series"] = discrepancy.series_consistency(m, cal)
+            summary["series_overlap"] = discrepancy.series_discrepancy(m)
             (out / "calibration.json").write_text(json.dumps(summary, indent=1, default=float))
             if args.json:
                 print(json.dumps(summary, default=float))
@@ -321,15 +318,15 @@ def _discrepancy(action: str, argv) -> int:
                         print(summary[key]["verdict"])
                 print(out / "calibration.nc")
             return 0
-        held = None if args.holdout is None else D.parse_holdout(m, args.holdout)
-        result = D.diagnose(m, fwd, free=args.free, holdout=held, n_rep=args.n_rep,
+        held = None if args.holdout is None else discrepancy.parse_holdout(m, args.holdout)
+        result = discrepancy.diagnose(m, fwd, free=args.free, holdout=held, n_rep=args.n_rep,
                             n_probe=args.n_probe, n_design=args.n_design, progress=log)
-        paths = D.write_report(m, result, out)
+        paths = discrepancy.write_report(m, result, out)
     except ValueError as e:
         print(f"demwarp {action}: {e}", file=sys.stderr)
         return 1
     if args.json:
-        print(json.dumps(D.public(result), default=float))
+        print(json.dumps(discrepancy.public(result), default=float))
     else:
         print(f"base chi2/dof {result['chi2_per_dof_base']:.2f} (p = "
               f"{result['p_value_base']:.2g}); {result['verdict']}; extended chi2/dof "

@@ -51,6 +51,9 @@ from typing import Any
 import numpy as np
 from scipy.stats import qmc
 
+from twins import TWINS as TWIN_REGISTRY
+from twins.common import PARAMETERS
+
 try:  # Python >= 3.11
     import tomllib
 except ModuleNotFoundError:  # pragma: no cover - Python 3.10
@@ -79,23 +82,18 @@ __all__ = [
 # Parameters
 # --------------------------------------------------------------------------------------
 
-#: Units and long names of the parameter names used across the project.
+#: Units and long names of the parameters the twins take, from the catalogue
+#: (:data:`twins.common.PARAMETERS`).
 KNOWN_PARAMETERS: dict[str, dict[str, str]] = {
-    "restitution": {"units": "1", "long_name": "coefficient of restitution"},
-    "mu_s": {"units": "1", "long_name": "sliding friction coefficient"},
-    "mu_r": {"units": "1", "long_name": "rolling friction coefficient"},
-    "ced": {"units": "J/m^3", "long_name": "cohesive energy density (SJKR)"},
-}
+    name: {"units": p.unit, "long_name": p.meaning} for name, p in PARAMETERS.items()}
 
-TWINS = ("heap", "flow", "drum")
+TWINS = tuple(TWIN_REGISTRY)
 DESIGN_KINDS = ("full_factorial", "sobol", "latin_hypercube")
 
 #: Operating conditions each twin accepts in a study's ``conditions`` table.
 TWIN_CONDITIONS: dict[str, tuple[str, ...]] = {
-    "heap": (),
-    "flow": ("orifice_mm",),
-    "drum": ("rpm",),
-}
+    name: () if twin.condition is None else (twin.condition.name,)
+    for name, twin in TWIN_REGISTRY.items()}
 
 
 def _is_number(x: Any) -> bool:
@@ -122,7 +120,7 @@ class Parameter:
     Give ``bounds`` (lo, hi) for the random designs, or ``levels`` for a full
     factorial; with only ``levels``, ``bounds`` is their (min, max). ``units`` and
     ``long_name`` default to the project's table (:data:`KNOWN_PARAMETERS`) for the
-    known names ``restitution``, ``mu_s``, ``mu_r``, ``ced``.
+    names of the parameter catalogue (:data:`twins.common.PARAMETERS`).
     """
 
     name: str

@@ -58,42 +58,53 @@ from pathlib import Path
 import numpy as np
 from scipy import optimize, stats
 
+from twins import TWINS
+from twins.common import DEFAULT_PARAMETERS, PARAMETER_NAMES, PARAMETERS
+
 from .measured import MEASURES, Measured, psd_classes
 
-BASE_BOUNDS = {"restitution": (0.1, 0.9), "mu_s": (0.05, 1.0), "mu_r": (0.0, 0.5),
-               "ced": (0.0, 1.0e5)}
-DEFAULT_FIXED = {"restitution": 0.5, "mu_s": 0.5, "mu_r": 0.1, "ced": 0.0}
+BASE_BOUNDS = {name: PARAMETERS[name].search for name in PARAMETER_NAMES}
+"""Default calibration bounds of the base parameters (the catalogue's search bounds)."""
+DEFAULT_FIXED = dict(DEFAULT_PARAMETERS)
+"""Values of the base parameters that are not fitted (the catalogue's defaults)."""
 
 
 @dataclass(frozen=True)
 class Candidate:
-    """A model extension: ``parameter`` of the twins (null value ``null``, the base
-    model), the ``probe`` value its sensitivity is measured at, ``bounds``, and whether it
-    may only move one way from the null value (``one_sided``)."""
+    """A model extension: ``parameter`` of the twins' catalogue (its null value, the base
+    model, and its bounds come from there), the ``probe`` value its sensitivity is
+    measured at, and whether it may only move one way from the null value
+    (``one_sided``)."""
 
     name: str
     parameter: str
-    null: float
     probe: float
-    bounds: tuple
     one_sided: bool
     mechanism: str
 
+    @property
+    def null(self) -> float:
+        return PARAMETERS[self.parameter].null
+
+    @property
+    def bounds(self) -> tuple:
+        return tuple(PARAMETERS[self.parameter].search)
+
 
 CANDIDATES = (
-    Candidate("wall friction", "wall_friction", 1.0, 0.5, (0.05, 2.0), False,
+    Candidate("wall friction", "wall_friction", 0.5, False,
               "particle-wall mu_s and mu_r as a multiple of the particle-particle ones"),
-    Candidate("EPSD rolling damping", "rolling_damping", 0.0, 0.5, (0.0, 1.0), True,
+    Candidate("EPSD rolling damping", "rolling_damping", 0.5, True,
               "viscous rolling resistance (EPSD dashpot, Ai et al. 2011) on top of CDT"),
-    Candidate("wall cohesion", "wall_ced", 0.0, 2.0e4, (0.0, 1.0e5), True,
-              "SJKR cohesion between particles and walls [J/m^3]"),
-    Candidate("cohesion range", "cohesion_range", 0.0, 0.05, (0.0, 0.3), True,
+    Candidate("wall cohesion", "wall_ced", 2.0e4, True,
+              "SJKR cohesion between particles and walls [J m-3]"),
+    Candidate("cohesion range", "cohesion_range", 0.05, True,
               "cohesion across a gap up to this fraction of R* (bridging); needs ced > 0"),
-    Candidate("size distribution width", "psd_width", 1.0, 1.4, (0.3, 2.0), False,
+    Candidate("size distribution width", "psd_width", 1.4, False,
               "spread of the size distribution in log-diameter (times the base one)"),
-    Candidate("velocity-dependent restitution", "restitution_slope", 0.0, 1.0, (0.0, 5.0),
-              True, "e(v) = e / (1 + s |v_n|) [s/m]"),
-    Candidate("air drag", "air_drag", 0.0, 20.0, (0.0, 200.0), True,
+    Candidate("velocity-dependent restitution", "restitution_slope", 1.0, True,
+              "e(v) = e / (1 + s |v_n|) [s m-1]"),
+    Candidate("air drag", "air_drag", 20.0, True,
               "interstitial air drag, as a multiple of still air's (1 = real air)"),
 )
 
@@ -117,17 +128,15 @@ class TwinForward:
 
     def __init__(self, measured: Measured, preset="micro", *, fixed=None, device=None,
                  cache=None, progress=None):
-        import importlib
-
         self.measured = measured
         self.device = device
         self.fixed = dict(DEFAULT_FIXED if fixed is None else fixed)
-        self.modules, self.presets = {}, {}
+        self.twins, self.presets = {}, {}
         for inst in sorted(set(measured.instrument.tolist())):
-            mod = importlib.import_module(f"twins.{inst}")
+            twin = TWINS[inst]
             name = preset.get(inst, "micro") if isinstance(preset, dict) else preset
-            self.modules[inst] = mod
-            self.presets[inst] = apply_material(mod.get_preset(name), measured.material)
+            self.twins[inst] = twin
+            self.presets[inst] = apply_material(twin.get_preset(name), measured.material)
         self.cache_path = None if cache is None else Path(cache) / "simulations.jsonl"
         self._cache = {}
         if self.cache_path is not None and self.cache_path.exists():
@@ -147,28 +156,14 @@ class TwinForward:
         return p
 
     def _run_instrument(self, inst: str, todo: list):
-        mod, preset = self.modules[inst], self.presets[inst]
+        twin, preset = self.twins[inst], self.presets[inst]
         conds = self.measured.condition_values(inst)
         sets = [p for p, _ in todo]
         seeds = [sd for _, sd in todo]
         t0 = time.perf_counter()
-        if inst == "drum":
-            recs = mod.run_drum_batch(sets, rpm=conds, preset=preset, seeds=seeds,
-                                      device=self.device)
-            vals = [{m: [res.get(m) for res in r["results"]] for m in MEASURES["drum"]}
-                    for r in recs]
-        elif inst == "flow":
-            recs = mod.run_flow_batch(sets, preset=preset, seeds=seeds, orifices=conds,
-                                      device=self.device)
-            vals = [{m: list(r[m]) for m in MEASURES["flow"]} for r in recs]
-        else:  # one batch per lift speed (mm/s; none given: the preset's)
-            by_speed = [mod.run_heap_batch(sets, preset=preset, seeds=seeds,
-                                           device=self.device,
-                                           lift_speed=None if v is None else v * 1e-3)
-                        for v in self._heap_speeds(inst)]
-            recs = by_speed[0]
-            vals = [{m: [b[i].get(m) for b in by_speed] for m in MEASURES["heap"]}
-                    for i in range(len(sets))]
+        recs = twin.run_batch(sets, conditions={twin.condition.name: self._run_conditions(inst)},
+                              preset=preset, seeds=seeds, device=self.device)
+        vals = [{m: twin.values(r, m) for m in MEASURES[inst]} for r in recs]
         self.wall_s += time.perf_counter() - t0
         self.n_simulated += len(todo)
         rows = []
@@ -179,14 +174,16 @@ class TwinForward:
                          "conditions": conds, "status": r.get("status", "ok")})
         return rows
 
-    def _heap_speeds(self, inst):
-        """Lift speeds [mm/s] of the heap's observations, None (the preset's) last where
-        some give none."""
+    def _run_conditions(self, inst):
+        """The condition values to simulate: the observations'; for an optional
+        condition (the heap's lift speed) with observations that give none, also None
+        (the preset's own value), last."""
         m = self.measured
-        speeds = list(m.condition_values(inst))
-        if np.any(~np.isfinite(m.condition_value[m.instrument == inst])):
-            speeds.append(None)
-        return speeds
+        values = list(m.condition_values(inst))
+        if self.twins[inst].condition.optional and \
+                np.any(~np.isfinite(m.condition_value[m.instrument == inst])):
+            values.append(None)
+        return values
 
     def _pair_key(self, inst, params, seed):
         return _key([inst, self.presets[inst], params, int(seed),
@@ -197,7 +194,7 @@ class TwinForward:
         seeds = [int(s) for s in seeds]
         m = self.measured
         out = np.full((len(sets), len(seeds), len(m)), np.nan)
-        for inst in self.modules:
+        for inst in self.twins:
             todo, seen = [], set()
             for p in sets:
                 for sd in seeds:
@@ -225,7 +222,8 @@ class TwinForward:
                         vals = row["values"][m.measure[o]]
                         cv = float(m.condition_value[o])
                         c = conds.index(cv) if math.isfinite(cv) else len(conds) \
-                            if inst == "heap" and len(vals) > len(conds) else 0
+                            if self.twins[inst].condition.optional and len(vals) > len(conds) \
+                            else 0
                         out[i, j, o] = vals[c]
         return out
 
@@ -1145,7 +1143,7 @@ def synthetic_measured(truth: dict, *, preset="micro", seeds=(100, 101, 102), no
     out = m.select(np.ones(len(m), bool))
     out.value = np.nanmean(Y, axis=0) + rng.normal(0.0, noise)
     out.uncertainty = np.sqrt(noise**2 + spread**2 / n_ok)
-    out.source = (f"synthetic: {' + '.join(sorted(fwd.modules))} twin ({preset}) at {truth}, "
+    out.source = (f"synthetic: {' + '.join(sorted(fwd.twins))} twin ({preset}) at {truth}, "
                   f"seeds {list(seeds)}")
     return out
 

@@ -54,18 +54,18 @@ from pathlib import Path
 
 import numpy as np
 
-# instrument -> measure -> (canonical units, condition name or None)
-MEASURES = {
-    "drum": {"dynamic_angle_deg": ("deg", "rpm"), "cohesive_index": ("px800", "rpm")},
-    "flow": {"mass_flow_g_s": ("g s-1", "orifice_mm")},
-    "heap": {"angle_of_repose_deg": ("deg", "lift_mm_s"), "heap_height_mm": ("mm", "lift_mm_s"),
-             "heap_mass_g": ("g", "lift_mm_s"), "bulk_density_kg_m3": ("kg m-3", "lift_mm_s")},
-}
-OPTIONAL_CONDITIONS = {"lift_mm_s"}  # absent: the preset's own lift speed
+from twins import TWINS
+
+# instrument -> measure -> (canonical units, condition name or None), from the twins
+MEASURES = {name: {m: (unit, None if twin.condition is None else twin.condition.name)
+                   for m, unit in twin.measures.items()}
+            for name, twin in sorted(TWINS.items())}
+OPTIONAL_CONDITIONS = {t.condition.name for t in TWINS.values()
+                       if t.condition is not None and t.condition.optional}
 _ALIASES = {"kg/m3": "kg m-3", "kg/m^3": "kg m-3", "kg.m-3": "kg m-3", "degree": "deg", "degrees": "deg", "\u00b0": "deg", "g/s": "g s-1",
             "g.s-1": "g s-1", "kg/s": "kg s-1", "px (800 px drum diameter)": "px800", "radian": "rad", "radians": "rad"}
 _CONVERT = {("kg s-1", "g s-1"): 1000.0, ("rad", "deg"): 180.0 / math.pi, ("m", "mm"): 1e3}
-CONDITION_COLUMNS = ("rpm", "orifice_mm", "lift_mm_s")
+CONDITION_COLUMNS = tuple(TWINS[n].condition.name for n in sorted(TWINS) if TWINS[n].condition)
 
 
 @dataclass

@@ -17,117 +17,19 @@ twin's own status.
 from __future__ import annotations
 
 import datetime as _dt
-import importlib
 import json
 import os
 import platform
 import subprocess
 import time
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import xarray as xr
 
+from twins import Twin, get_twin
+
 from .designs import StudySpec
-
-UNITS_ALIASES = {"J m-3": "J/m^3"}
-
-
-@dataclass(frozen=True)
-class TwinAdapter:
-    """How a study calls a twin and lays its records out as a dataset.
-
-    ``batch``: "module:function" called as (parameter_sets, preset=, seeds=, device=,
-    {condition}=values) and returning one record per parameter set; ``condition``: the
-    twin's operating-condition keyword, also the dataset dimension (None for the heap);
-    ``flatten``: record -> {measure: (value or list, units, dimension or None)}.
-    """
-
-    batch: str
-    condition: str | None
-    flatten: object
-
-    def function(self):
-        module, name = self.batch.split(":")
-        return getattr(importlib.import_module(module), name)
-
-
-def _units(rec, key, default="1"):
-    u = (rec.get("units") or {}).get(key, default)
-    return UNITS_ALIASES.get(u, u)
-
-
-def flatten_generic(rec: dict, list_dim: str | None = None) -> dict:
-    """Every key that the record gives units for: scalars, and lists along
-    ``list_dim``."""
-    out = {}
-    for key in rec.get("units") or {}:
-        if key in rec and not key.startswith("parameters."):
-            val = rec[key]
-            if isinstance(val, (int, float)) or val is None:
-                out[key] = (val, _units(rec, key), None)
-            elif isinstance(val, (list, tuple, np.ndarray)) and list_dim:
-                out[key] = (list(val), _units(rec, key), list_dim)
-    return out
-
-
-HEAP_MEASURES = ("angle_of_repose_deg", "angle_of_repose_std_deg", "heap_height_mm",
-                 "heap_mass_g", "runoff_mass_g", "fill_mass_g", "fill_level_mm",
-                 "bulk_density_kg_m3")
-
-
-def flatten_heap(rec: dict) -> dict:
-    out = {k: (rec.get(k), _units(rec, k), None) for k in HEAP_MEASURES if k in rec}
-    if "angle_of_repose_views_deg" in rec:
-        out["angle_of_repose_views_deg"] = (rec["angle_of_repose_views_deg"], "deg", "view")
-    return out
-
-
-DRUM_MEASURES = ("dynamic_angle_deg", "cohesive_index", "cohesive_index_mm", "cubic_a",
-                 "cubic_b", "cubic_c", "cubic_d", "cubic_rmse_px", "spinup_s")
-
-
-def flatten_drum(rec: dict) -> dict:
-    res = rec.get("results") or []
-    out = {k: ([r.get(k) for r in res], _units(rec, f"results.{k}"), "rpm")
-           for k in DRUM_MEASURES}
-    out["steady"] = ([float(bool(r.get("steady"))) for r in res], "1", "rpm")
-    return out
-
-
-FLOW_PER_ORIFICE = ("mass_flow_g_s", "flowing", "clogged", "discharged_g", "v_top_mm_s",
-                    "flowing_density_kg_m3")
-FLOW_SCALARS = ("bulk_density_kg_m3", "flowing_density_mean_kg_m3", "beverloo_C",
-                "beverloo_C_err", "beverloo_Dmin_mm", "beverloo_Dmin_err_mm", "beverloo_c",
-                "beverloo_k", "beverloo_c_flowing", "beverloo_k_flowing", "beverloo_n_flowing",
-                "fill_mass_g")
-
-
-def flatten_flow(rec: dict) -> dict:
-    """Per-orifice lists along ``orifice_mm`` (flags as 0/1) and the per-sample
-    Beverloo fits (NaN where fewer than three orifices flow)."""
-    out = {k: ([float(v) if v is not None else None for v in rec[k]], _units(rec, k),
-               "orifice_mm") for k in FLOW_PER_ORIFICE if k in rec}
-    for k in ("flowing", "clogged"):
-        if k in out:
-            out[k] = (out[k][0], "1", "orifice_mm")
-    out.update({k: (rec.get(k), _units(rec, k), None) for k in FLOW_SCALARS if k in rec})
-    return out
-
-
-TWINS = {
-    "heap": TwinAdapter("twins.heap:run_heap_batch", None, flatten_heap),
-    "flow": TwinAdapter("twins.flow:run_flow_batch", "orifice_mm", flatten_flow),
-    "drum": TwinAdapter("twins.drum:run_drum_batch", "rpm", flatten_drum),
-}
-
-
-def adapter(twin: str) -> TwinAdapter:
-    if twin not in TWINS:
-        raise ValueError(f"twin {twin!r} has no study adapter (known: {sorted(TWINS)})")
-    return TWINS[twin]
-
 
 # ------------------------------------------------------------------------------ provenance
 def git_commit() -> str:
@@ -168,9 +70,13 @@ def sample_table(spec: StudySpec, limit: int | None = None):
     return Xs, list(names), ss
 
 
-def _records_to_dataset(records, idx, X, names, seeds, ad: TwinAdapter, conditions) -> xr.Dataset:
+def _condition_name(twin: Twin) -> str | None:
+    return None if twin.condition is None else twin.condition.name
+
+
+def _records_to_dataset(records, idx, X, names, seeds, twin: Twin, conditions) -> xr.Dataset:
     """One batch's records as a Dataset along ``sample`` (index ``idx``)."""
-    flat = [ad.flatten(rec) if rec.get("status") != "failed" else {} for rec in records]
+    flat = [twin.flatten(rec) if rec.get("status") != "failed" else {} for rec in records]
     layout = {}
     for f in flat:
         for key, (val, unit, dim) in f.items():
@@ -200,8 +106,9 @@ def _records_to_dataset(records, idx, X, names, seeds, ad: TwinAdapter, conditio
               "seed": ("sample", np.asarray(seeds, np.int64))}
     for k, name in enumerate(names):
         coords[name] = ("sample", np.asarray(X[:, k], float))
-    if ad.condition and conditions.get(ad.condition) is not None:
-        coords[ad.condition] = (ad.condition, np.asarray(conditions[ad.condition], float))
+    cond = _condition_name(twin)
+    if cond and conditions.get(cond) is not None:
+        coords[cond] = (cond, np.asarray(conditions[cond], float))
     return xr.Dataset(data, coords=coords)
 
 
@@ -274,14 +181,17 @@ def run_batch(twin: str, preset: str, idx, X, names, seeds, conditions: dict,
     them one by one so that only the bad ones are lost.  Returns the batch Dataset (with
     attribute ``device``)."""
     device = worker_device(device)
-    ad = adapter(twin)
-    fn = ad.function()
+    model = get_twin(twin)
     sets = [dict(zip(names, map(float, row))) for row in X]
-    kw = {ad.condition: conditions[ad.condition]} if ad.condition and \
-        conditions.get(ad.condition) is not None else {}
+    cond = _condition_name(model)
+    given = {cond: conditions[cond]} if cond and conditions.get(cond) is not None else None
+
+    def fn(sets, *, preset, seeds, device):
+        return model.run_batch(sets, conditions=given, preset=preset, seeds=seeds, device=device)
+
     t0 = time.perf_counter()
     try:
-        records = fn(sets, preset=preset, seeds=[int(s) for s in seeds], device=device, **kw)
+        records = fn(sets, preset=preset, seeds=[int(s) for s in seeds], device=device)
     except Exception as batch_error:  # noqa: BLE001 - isolate the failing samples
         if len(sets) == 1:
             records = [_failed_record(f"{type(batch_error).__name__}: {batch_error}")]
@@ -289,10 +199,10 @@ def run_batch(twin: str, preset: str, idx, X, names, seeds, conditions: dict,
             records = []
             for s, seed in zip(sets, seeds):
                 try:
-                    records += fn([s], preset=preset, seeds=[int(seed)], device=device, **kw)
+                    records += fn([s], preset=preset, seeds=[int(seed)], device=device)
                 except Exception as e:  # noqa: BLE001
                     records.append(_failed_record(f"{type(e).__name__}: {e}"))
-    ds = _records_to_dataset(records, idx, X, names, seeds, ad, conditions)
+    ds = _records_to_dataset(records, idx, X, names, seeds, model, conditions)
     dev = next((str(r["device"]) for r in records if r.get("device")), str(device))
     ds.attrs.update(device=dev, wall_time_s=time.perf_counter() - t0)
     return ds

@@ -4,13 +4,19 @@ of the parameters, a log of every sample computed, and failures on request."""
 import math
 import os
 
+import numpy as np
+
+from twins.common import Condition, Twin
+
 LOG = os.environ.get("FAKE_TWIN_LOG")
 FAIL_MU_S = -1.0  # a sample with this mu_s raises (as a NaN in the engine would)
 INTERRUPT_AFTER = None  # raise KeyboardInterrupt after this many batches
 _batches = [0]
 
 
-def run_fake_batch(parameter_sets, preset, seeds, *, device=None, rpm=None):
+def run_fake_batch(parameter_sets, *, conditions=None, preset="tiny", seeds=0, device=None,
+                   progress=None):
+    rpm = (conditions or {}).get("rpm")
     _batches[0] += 1
     if INTERRUPT_AFTER is not None and _batches[0] > INTERRUPT_AFTER:
         raise KeyboardInterrupt("killed")
@@ -28,3 +34,22 @@ def run_fake_batch(parameter_sets, preset, seeds, *, device=None, rpm=None):
                     "angle_deg": angle,
                     "angle_by_rpm_deg": [angle + 0.1 * r for r in rpms]})
     return out
+
+
+def flatten(rec: dict) -> dict:
+    """Every key that the record gives units for: scalars, and lists along ``rpm``."""
+    out = {}
+    for key, unit in rec.get("units", {}).items():
+        if key not in rec:
+            continue
+        val = rec[key]
+        if isinstance(val, (int, float)) or val is None:
+            out[key] = (val, unit, None)
+        elif isinstance(val, (list, tuple, np.ndarray)):
+            out[key] = (list(val), unit, "rpm")
+    return out
+
+
+TWIN = Twin(name="drum", instrument="fake drum", presets={}, measures={"angle_deg": "deg"},
+            condition=Condition("rpm", "rpm", "drum speed"), run_batch=run_fake_batch,
+            flatten=flatten, values=lambda rec, name: rec[name], cli=None)

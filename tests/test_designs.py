@@ -83,7 +83,7 @@ def test_bad_n_and_bounds():
 
 def test_parameter_defaults_and_checks():
     p = Parameter("ced", bounds=(0, 7e4))
-    assert p.units == "J/m^3" and "cohesive" in p.long_name
+    assert p.units == "J m-3" and "cohesive" in p.long_name
     q = Parameter("mu_r", levels=[0.7, 0.01, 0.1])
     assert q.bounds == (0.01, 0.7) and q.units == "1"
     assert Parameter("restitution", bounds=(0.5, 0.5)).is_fixed
@@ -109,7 +109,7 @@ def test_jenkins2024_grid(twin):
     assert len({tuple(r) for r in X}) == 756
     for j, name in enumerate(names):
         assert sorted(set(X[:, j])) == sorted(JENKINS2024_LEVELS[name])
-    assert [p.units for p in spec.parameters] == ["1", "1", "1", "J/m^3"]
+    assert [p.units for p in spec.parameters] == ["1", "1", "1", "J m-3"]
     assert spec.twin == twin and spec.design == "full_factorial"
 
 
@@ -204,7 +204,7 @@ bounds = [0, 70000]
     assert spec.preset == "paper" and spec.seeds == (0, 1) and spec.n_conditions == 2
     X, names = spec.sample()
     assert X.shape == (300, 2) and names == ["mu_r", "ced"]
-    assert spec.parameters[1].units == "J/m^3"
+    assert spec.parameters[1].units == "J m-3"
 
 
 GOOD = """

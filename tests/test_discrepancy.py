@@ -21,7 +21,7 @@ import zlib
 import numpy as np
 import pytest
 
-from studies import discrepancy as D
+from studies import discrepancy
 from studies.measured import Measured
 
 
@@ -77,17 +77,17 @@ def drum_template(rpms=(10, 20, 30, 40, 50, 60)):
 
 def analytic_case(hidden, noise=0.3, seed=0):
     m = drum_template()
-    truth = AnalyticForward(m, dict(D.DEFAULT_FIXED, mu_r=0.2, mu_s=0.4, **hidden), noise)
+    truth = AnalyticForward(m, dict(discrepancy.DEFAULT_FIXED, mu_r=0.2, mu_s=0.4, **hidden), noise)
     Y = truth([{}], [100, 101, 102])[0]
     rng = np.random.default_rng(seed)
     m.value = Y.mean(axis=0) + rng.normal(0, 0.3, len(m))
     m.uncertainty = np.full(len(m), np.sqrt(0.3**2 + noise**2 / 3))
-    return m, AnalyticForward(m, D.DEFAULT_FIXED, noise)
+    return m, AnalyticForward(m, discrepancy.DEFAULT_FIXED, noise)
 
 
 def test_calibration_recovers_parameters_with_honest_uncertainty():
     m, fwd = analytic_case({})
-    cal = D.calibrate(m, fwd, ["mu_r", "mu_s"], n_rep=3)
+    cal = discrepancy.calibrate(m, fwd, ["mu_r", "mu_s"], n_rep=3)
     est = dict(zip(cal.free, cal.estimate))
     se = dict(zip(cal.free, cal.stderr))
     assert abs(est["mu_r"] - 0.2) < 3 * se["mu_r"] and abs(est["mu_s"] - 0.4) < 3 * se["mu_s"]
@@ -100,7 +100,7 @@ def test_trade_off_is_named():
     mu_s are not separately determined: the calibration names the trade-off."""
     m, _ = analytic_case({})
     m = m.select(m.measure == "cohesive_index")
-    cal = D.calibrate(m, AnalyticForward(m, D.DEFAULT_FIXED), ["mu_r", "mu_s"], n_rep=3)
+    cal = discrepancy.calibrate(m, AnalyticForward(m, discrepancy.DEFAULT_FIXED), ["mu_r", "mu_s"], n_rep=3)
     assert cal.tradeoffs and {cal.tradeoffs[0]["a"], cal.tradeoffs[0]["b"]} == {"mu_r", "mu_s"}
     assert cal.tradeoffs[0]["correlation"] > 0.8
 
@@ -113,12 +113,12 @@ def test_trade_off_is_named():
 ])
 def test_analytic_hidden_mechanism_is_named(hidden, name):
     m, fwd = analytic_case(hidden)
-    res = D.diagnose(m, fwd, free=["mu_r", "mu_s"], n_rep=3)
+    res = discrepancy.diagnose(m, fwd, free=["mu_r", "mu_s"], n_rep=3)
     assert res["chosen"] == name, res["verdict"]
     if name is None:
         assert "no extension warranted" in res["verdict"]
         return
-    json.dumps(D.public(res), allow_nan=False)  # the --json output is strict JSON
+    json.dumps(discrepancy.public(res), allow_nan=False)  # the --json output is strict JSON
     assert res["p_value_base"] < 0.01
     assert res["candidates"][0]["name"] == name
     assert res["p_value_extended"] > 0.01
@@ -131,11 +131,11 @@ def test_series_that_disagree_are_reported():
     m, fwd = analytic_case({})
     m2 = m.select(np.ones(len(m), bool))
     m2.value = m2.value + 6.0 * (m2.measure == "dynamic_angle_deg")
-    both = Measured(*(np.concatenate([getattr(m, k), getattr(m2, k)]) for k in D.Measured.__dataclass_fields__
+    both = Measured(*(np.concatenate([getattr(m, k), getattr(m2, k)]) for k in discrepancy.Measured.__dataclass_fields__
                       if k not in ("material", "source")), source="two series")
     both.series = np.array(["a"] * len(m) + ["b"] * len(m))
-    cal = D.calibrate(both, AnalyticForward(both, D.DEFAULT_FIXED), ["mu_r", "mu_s"], n_rep=2)
-    res = D.series_consistency(both, cal)
+    cal = discrepancy.calibrate(both, AnalyticForward(both, discrepancy.DEFAULT_FIXED), ["mu_r", "mu_s"], n_rep=2)
+    res = discrepancy.series_consistency(both, cal)
     assert res is not None and not res["consistent"]
     assert "cannot both be fitted" in res["verdict"]
 
@@ -146,9 +146,9 @@ def test_series_discrepancy_is_model_free():
                      for k in ("instrument", "measure", "condition", "condition_value", "value",
                                "uncertainty", "units", "series")), source="two")
     two.series = np.array(["a", "a", "b", "b"])
-    assert D.series_discrepancy(two)["consistent"]
+    assert discrepancy.series_discrepancy(two)["consistent"]
     two.value = two.value + np.array([0, 0, 10.0, 0])
-    res = D.series_discrepancy(two)
+    res = discrepancy.series_discrepancy(two)
     assert not res["consistent"] and res["pairs"][0]["z"] == pytest.approx(
         -10.0 / np.hypot(two.uncertainty[0], two.uncertainty[2]))
 
@@ -158,11 +158,11 @@ def test_an_extension_that_cannot_be_tested_is_not_chosen():
     condition can be left out to test it, and the verdict says so instead of choosing."""
     m, _ = analytic_case({"air_drag": 30.0})
     m = m.select((m.measure == "dynamic_angle_deg") & np.isin(m.condition_value, [10, 40, 60]))
-    res = D.diagnose(m, AnalyticForward(m, D.DEFAULT_FIXED), free=["mu_r", "mu_s"], n_rep=3,
+    res = discrepancy.diagnose(m, AnalyticForward(m, discrepancy.DEFAULT_FIXED), free=["mu_r", "mu_s"], n_rep=3,
                      holdout=np.zeros(len(m), bool))
     assert res["chosen"] is None and res["p_value_base"] < 0.01
     assert "leave no condition to test it" in res["verdict"]
-    assert json.loads(json.dumps(D.public(res), allow_nan=False))["candidates"][0][
+    assert json.loads(json.dumps(discrepancy.public(res), allow_nan=False))["candidates"][0][
         "loco_error"] is None
 
 
@@ -170,15 +170,15 @@ def test_unmeasurable_observation_is_refused():
     m, fwd = analytic_case({})
     m.value[3] = np.nan
     with pytest.raises(ValueError, match=r"observation 3 \(drum cohesive_index rpm=20\)"):
-        D.calibrate(m, fwd, ["mu_r"], n_rep=2)
+        discrepancy.calibrate(m, fwd, ["mu_r"], n_rep=2)
 
 
 def test_holdout_parsing():
     m = drum_template()
-    assert D.default_holdout(m).sum() == 2  # the highest rpm, both measures
-    assert D.parse_holdout(m, ["rpm=10"]).sum() == 2
+    assert discrepancy.default_holdout(m).sum() == 2  # the highest rpm, both measures
+    assert discrepancy.parse_holdout(m, ["rpm=10"]).sum() == 2
     with pytest.raises(ValueError, match="matches no observation"):
-        D.parse_holdout(m, ["rpm=11"])
+        discrepancy.parse_holdout(m, ["rpm=11"])
 
 
 # ----------------------------------------------------------------- the twin itself
@@ -210,13 +210,13 @@ def test_twin_hidden_extension_is_detected(hidden, ced, name, heap_cache, tmp_pa
     is beyond this suite's budget on two CPU cores: benchmarks/hidden_mechanisms.py runs
     the same cases with the drum twin added (see test_analytic_hidden_mechanism_is_named
     for the ranking itself)."""
-    fixed = dict(D.DEFAULT_FIXED, ced=ced)
-    m = D.synthetic_measured(dict(fixed, mu_r=0.15, **hidden), cache=heap_cache / "truth")
+    fixed = dict(discrepancy.DEFAULT_FIXED, ced=ced)
+    m = discrepancy.synthetic_measured(dict(fixed, mu_r=0.15, **hidden), cache=heap_cache / "truth")
     assert np.all(np.isfinite(m.value))
-    fwd = D.TwinForward(m, "micro", fixed=fixed, cache=heap_cache)
-    held = D.parse_holdout(m, ["lift_mm_s=80"])
-    res = D.diagnose(m, fwd, free=["mu_r"], holdout=held, n_rep=3, n_probe=2)
-    paths = D.write_report(m, res, tmp_path)
+    fwd = discrepancy.TwinForward(m, "micro", fixed=fixed, cache=heap_cache)
+    held = discrepancy.parse_holdout(m, ["lift_mm_s=80"])
+    res = discrepancy.diagnose(m, fwd, free=["mu_r"], holdout=held, n_rep=3, n_probe=2)
+    paths = discrepancy.write_report(m, res, tmp_path)
     assert all(p.exists() for p in paths)
     if name is None:
         assert res["chosen"] is None and res["p_value_base"] > 0.01, res["verdict"]

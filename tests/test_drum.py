@@ -14,7 +14,7 @@ import math
 import numpy as np
 import pytest
 
-from twins import drum as D
+from twins import drum
 
 LOW_MUR = {"restitution": 0.5, "mu_s": 0.5, "mu_r": 0.05, "ced": 0.0}
 HIGH_MUR = dict(LOW_MUR, mu_r=0.4)
@@ -25,10 +25,10 @@ SPEEDS = (10.0, 50.0)
 @pytest.fixture(scope="module")
 def batch():
     """Six worlds in one simulation: {name: record}."""
-    recs = D.run_drum_batch([LOW_MUR, HIGH_MUR, COHESIVE], rpm=SPEEDS, preset="tiny", seeds=0,
+    recs = drum.run_drum_batch([LOW_MUR, HIGH_MUR, COHESIVE], rpm=SPEEDS, preset="tiny", seeds=0,
                             device="cpu")
     for rec in recs:  # shown with pytest -s
-        print("\n" + D.summary(rec))
+        print("\n" + drum.summary(rec))
     return dict(zip(("low_mur", "high_mur", "cohesive"), recs))
 
 
@@ -51,7 +51,7 @@ def test_record_structure(batch):
     assert "sizes" in rec["preset_changes"] and "dt" in rec["preset_changes"]
     assert rec["simulated_s"] == pytest.approx(rec["fill_s"] + rec["spinup_run_s"]
                                                + rec["recording_s"])
-    preset = D.PRESETS["tiny"]
+    preset = drum.PRESETS["tiny"]
     for res in rec["results"]:
         assert res["images"].shape == (preset.n_images, preset.px, preset.px)
         assert res["images"].dtype == bool
@@ -69,7 +69,7 @@ def test_record_structure(batch):
     assert fill["at_rest"] and fill["excess_ok"]
     assert fill["n_poured"] > fill["n_particles"] == rec["n_particles"]
     assert 0.35 < fill["packing_fraction"] < 0.65
-    json.dumps(D.json_record(rec))  # plain JSON, images left out
+    json.dumps(drum.json_record(rec))  # plain JSON, images left out
 
 
 def test_sets_differ_in_particle_count_only_through_their_properties(batch):
@@ -121,7 +121,7 @@ def test_cohesive_index_rises_with_ced(batch):
 
 def test_outputs_and_json_cli(batch, tmp_path, monkeypatch, capsys):
     rec = batch["low_mur"]
-    paths = D.write_outputs(rec, tmp_path)
+    paths = drum.write_outputs(rec, tmp_path)
     names = {p.name for p in paths}
     assert {"drum_10rpm.png", "drum_50rpm.png", "drum_10rpm_img00.png",
             "drum_record.json"} <= names
@@ -133,8 +133,8 @@ def test_outputs_and_json_cli(batch, tmp_path, monkeypatch, capsys):
         seen.update(params=params, rpm=rpm, preset=preset, seed=seed, device=device)
         return rec
 
-    monkeypatch.setattr(D, "run_drum", fake_run)
-    rc = D.cli(["--preset", "tiny", "--mu-r", "0.05", "--rpm", "10", "50", "--seed", "3",
+    monkeypatch.setattr(drum, "run_drum", fake_run)
+    rc = drum.cli(["--preset", "tiny", "--mu-r", "0.05", "--rpm", "10", "50", "--seed", "3",
                 "--device", "cpu", "--json", "--out", str(tmp_path / "o")])
     out = capsys.readouterr().out
     assert rc == 0
@@ -163,49 +163,49 @@ def test_outputs_and_json_cli(batch, tmp_path, monkeypatch, capsys):
 ])
 def test_bad_parameters(params, word):
     with pytest.raises(ValueError, match=word):
-        D.run_drum(params, preset="tiny", device="cpu")
+        drum.run_drum(params, preset="tiny", device="cpu")
 
 
 @pytest.mark.parametrize("rpm", [0, -10, [10, 0], [], float("inf")])
 def test_bad_rpm(rpm):
     with pytest.raises(ValueError, match="rpm"):
-        D.run_drum(rpm=rpm, preset="tiny", device="cpu")
+        drum.run_drum(rpm=rpm, preset="tiny", device="cpu")
 
 
 def test_bad_preset_seed_and_sets():
     with pytest.raises(ValueError, match="sequence"):
-        D.run_drum_batch(LOW_MUR, preset="tiny", device="cpu")
+        drum.run_drum_batch(LOW_MUR, preset="tiny", device="cpu")
     with pytest.raises(ValueError, match="huge"):
-        D.run_drum(preset="huge", device="cpu")
+        drum.run_drum(preset="huge", device="cpu")
     with pytest.raises(ValueError, match="seed"):
-        D.run_drum(seed=-1, preset="tiny", device="cpu")
+        drum.run_drum(seed=-1, preset="tiny", device="cpu")
 
 
 def test_cli_bad_input(capsys):
-    assert D.cli(["--preset", "tiny", "--cor", "1.5", "--json"]) == 2
+    assert drum.cli(["--preset", "tiny", "--cor", "1.5", "--json"]) == 2
     err = capsys.readouterr()
     assert "restitution" in err.err and err.out == ""
-    assert D.cli(["--preset", "tiny", "--rpm", "-5"]) == 2
+    assert drum.cli(["--preset", "tiny", "--rpm", "-5"]) == 2
     assert "rpm" in capsys.readouterr().err
     with pytest.raises(SystemExit):
-        D.cli(["--preset", "huge"])
+        drum.cli(["--preset", "huge"])
 
 
 # --------------------------------------------------------------------------- helpers
 
 
 def test_fill_level_holds_50_ml():
-    z = D.fill_level()
+    z = drum.fill_level()
     assert -0.005 < z < 0.0  # 45 % of the drum: just below the axis
-    assert D.segment_area(z) * D.DRUM_DEPTH_M == pytest.approx(50e-6, rel=1e-9)
-    assert D.segment_area(-1.0) == 0.0
-    assert D.segment_area(1.0) == pytest.approx(math.pi * 0.042**2)
+    assert drum.segment_area(z) * drum.DRUM_DEPTH_M == pytest.approx(50e-6, rel=1e-9)
+    assert drum.segment_area(-1.0) == 0.0
+    assert drum.segment_area(1.0) == pytest.approx(math.pi * 0.042**2)
     with pytest.raises(ValueError):
-        D.fill_level(volume=200e-6)
+        drum.fill_level(volume=200e-6)
 
 
 def test_presets():
-    paper, small, tiny = (D.PRESETS[k] for k in ("paper", "small", "tiny"))
+    paper, small, tiny = (drum.PRESETS[k] for k in ("paper", "small", "tiny"))
     assert paper.dt == 1e-5 and paper.n_images == 50 and paper.image_interval_s == 1.0
     assert paper.sizes.volume_weighted_mean() == pytest.approx(1.1e-3, rel=1e-6)
     for p in (small, tiny):
@@ -213,19 +213,19 @@ def test_presets():
         assert "note" not in p.changes(paper)
         # dt keeps the paper's fraction of the smallest particle's Rayleigh time
         assert p.dt / p.sizes.d_min == pytest.approx(paper.dt / paper.sizes.d_min, rel=1e-6)
-    assert D.get_preset(tiny) is tiny
-    long = D.get_preset("tiny-long")  # tiny with a longer record, nothing else changed
+    assert drum.get_preset(tiny) is tiny
+    long = drum.get_preset("tiny-long")  # tiny with a longer record, nothing else changed
     assert long.changes(tiny) == {"n_images": [6, 24]}
     n_tiny = 0.6 * 50e-6 / tiny.sizes.mean_volume()
     assert 300 < n_tiny < 600
-    assert D.pour_count(tiny.sizes) > n_tiny
+    assert drum.pour_count(tiny.sizes) > n_tiny
 
 
 def test_loose_gas_inside_and_apart():
     rng = np.random.default_rng(1)
-    sizes = D.PRESETS["tiny"].sizes
-    d = sizes.sample(D.pour_count(sizes), rng)
-    x = D.loose_gas(d, rng)
+    sizes = drum.PRESETS["tiny"].sizes
+    d = sizes.sample(drum.pour_count(sizes), rng)
+    x = drum.loose_gas(d, rng)
     r = 0.5 * d
     assert np.all(np.hypot(x[:, 0], x[:, 2]) + r <= 0.042 + 1e-12)
     assert np.all(x[:, 1] - r >= -1e-12) and np.all(x[:, 1] + r <= 0.020 + 1e-12)
@@ -237,25 +237,25 @@ def test_loose_gas_inside_and_apart():
 
 
 def test_rotation_sense_and_tilt():
-    hull, front, back = D.drum_walls(30.0)
+    hull, front, back = drum.drum_walls(30.0)
     # surface velocity of the hull at the left-most point (x = -R): upwards (+z)
     q = np.array([-0.042, 0.01, 0.0])
     v = hull.omega * np.cross(hull.axis, q - hull.origin)
     assert v[2] > 0 and abs(v[0]) < 1e-12
     assert front.rpm == back.rpm == hull.rpm == 30.0
     # the pre-tilt turns the bed the same way: a point at the bottom moves left
-    p = D.tilt_bed(np.array([[0.0, 0.01, -0.03]]), 30.0)[0]
+    p = drum.tilt_bed(np.array([[0.0, 0.01, -0.03]]), 30.0)[0]
     assert p[0] < 0 and p[2] == pytest.approx(-0.03 * math.cos(math.radians(30)))
-    assert D.bed_angle_deg(np.array([[-1.0, 0, -1.0]]), np.array([1.0])) == pytest.approx(45.0)
+    assert drum.bed_angle_deg(np.array([[-1.0, 0, -1.0]]), np.array([1.0])) == pytest.approx(45.0)
 
 
 def test_block_drift():
     rng = np.random.default_rng(0)
     steady = 40 + rng.normal(0, 1.0, 8)
-    assert D.block_drift_ok(steady, 4, 1.0)
-    assert not D.block_drift_ok(np.linspace(20, 50, 8), 4, 1.0)  # still rising
+    assert drum.block_drift_ok(steady, 4, 1.0)
+    assert not drum.block_drift_ok(np.linspace(20, 50, 8), 4, 1.0)  # still rising
     # a collapse in the last block with matching means is not steady
-    assert not D.block_drift_ok([60, 64, 66, 70, 75, 76, 43, 66], 4, 1.0)
-    assert not D.block_drift_ok(steady[:7], 4, 1.0)  # too few values
-    assert not D.block_drift_ok(np.r_[steady[:7], np.nan], 4, 1.0)
-    assert D.block_drift_ok(0.01 * (1 + 0.01 * rng.normal(size=8)), 4, 0.05, relative=True)
+    assert not drum.block_drift_ok([60, 64, 66, 70, 75, 76, 43, 66], 4, 1.0)
+    assert not drum.block_drift_ok(steady[:7], 4, 1.0)  # too few values
+    assert not drum.block_drift_ok(np.r_[steady[:7], np.nan], 4, 1.0)
+    assert drum.block_drift_ok(0.01 * (1 + 0.01 * rng.normal(size=8)), 4, 0.05, relative=True)

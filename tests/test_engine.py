@@ -10,7 +10,7 @@ from demwarp import io, validate
 from demwarp.materials import (ContactLaw, Material, SizeDistribution, check_time_step,
                                reference_medium_distribution, time_step_limits)
 from demwarp.model import ModelBuilder, Wall, lattice_fill
-from demwarp.simulation import Simulation, SimulationError
+from demwarp.simulation import Simulation, Solver, SimulationError
 
 MAT = Material(5e6, 0.3, 1000.0)
 R = 0.55e-3
@@ -187,11 +187,10 @@ def test_neighbour_list_grows_without_changing_results():
     b.add_world(x, r, material=MAT, law=ContactLaw(0.5, 0.4, 0.05, 1e4), walls=TUBE, box=TBOX)
     sim = Simulation(b.finalize(), dt=1e-5, skin=0.2e-3)
     sim.state.allocate_neighbors(2, sim.device, sim.kern.vec)  # far too small
-    sim._setup_grid(float(r.min()), float(r.max()), bucket_size=2)
-    sim._record_launches()
+    sim.solver._setup_grid(float(r.min()), float(r.max()), bucket_size=2)
     sim.state.rebuild.fill_(1)
     sim.step(300)
-    assert sim.state.capacity > 2 and sim.bucket_size > 2
+    assert sim.state.capacity > 2 and sim.solver.bucket_size > 2
     assert np.array_equal(sim.positions(), a.positions())
 
 
@@ -240,6 +239,27 @@ def test_translating_wall_lifts_and_stops():
     sim.set_wall(0, velocity=[0, 0, 0])
     sim.run(0.05)
     assert sim.wall_origin(0, 0)[2] == pytest.approx(5e-4, rel=1e-6)
+
+
+def test_solver_steps_a_state_and_control_of_its_own():
+    b = ModelBuilder()
+    x, r = _bed(120, 3)
+    b.add_world(x, r, material=MAT, law=ContactLaw(0.5, 0.4, 0.05, 1e4), walls=TUBE, box=TBOX)
+    model = b.finalize()
+    sim = Simulation(model, dt=1e-5)
+    sim.step(150)
+    solver = Solver(model, dt=1e-5)
+    state, control = solver.new_state(), solver.new_control()
+    solver.step(state, control, 1e-5, n=150)
+    assert np.array_equal(state.x.numpy(), sim.state.x.numpy())
+    # wall motion changes in place: the array the kernels (and a CUDA graph) read stays
+    before = control.walls.ptr
+    control.set_wall(0, None, 150, 1e-5, velocity=[0, 0, 0.01])
+    assert control.walls.ptr == before
+    assert control.world_walls[0][0].velocity.tolist() == [0, 0, 0.01]
+    assert model.worlds[0].walls[0].velocity.tolist() == [0, 0, 0]    # the Model is static
+    with pytest.raises(ValueError, match="steps at dt = 1e-05 s, got 2e-05"):
+        solver.step(state, control, 2e-5)
 
 
 def test_runaway_names_world_step_and_particle():

@@ -11,7 +11,7 @@ from demwarp.materials import (EXTENSIONS, ContactLaw, SizeDistribution, stable_
                                time_step_limits, wall_law_from)
 from demwarp.model import ModelBuilder, Wall
 from demwarp.simulation import Simulation
-from demwarp.validate import BIG_BOX, MAT, R, _single_sphere, resting_overlap
+from twins.validation import BIG_BOX, MAT, R, _single_sphere, resting_overlap
 
 G = 9.81
 

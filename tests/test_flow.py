@@ -14,7 +14,7 @@ import time
 import numpy as np
 import pytest
 
-from twins import common as C
+from twins import common
 from twins import flow
 
 COHESIVE = {"ced": 5.0e4}
@@ -176,4 +176,4 @@ def test_presets_state_what_they_change():
         p = flow.get_preset(name)
         ch = p.changes(paper)
         assert {"sizes", "orifices_mm", "fill_level"} <= set(ch) and p.note
-    assert C.to_jsonable(flow.get_preset("tiny").changes(paper))["opening"] == ["slide", "instant"]
+    assert common.to_jsonable(flow.get_preset("tiny").changes(paper))["opening"] == ["slide", "instant"]

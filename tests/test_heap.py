@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 from demwarp import io
-from twins import common as C
+from twins import common
 from twins import heap
 
 BASE = {"restitution": 0.5, "mu_s": 0.5, "mu_r": 0.1, "ced": 0.0}
@@ -39,7 +39,7 @@ def batch():
           f"one simulation, {max(r['simulated_s'] for r in recs):.2f} s simulated, "
           f"{wall:.1f} s wall on {recs[0]['device']}")
     for s, r in zip(SETS, recs):
-        print(f"  {C.parse_parameters(s)} seed {r['seed']}: {r['angle_of_repose_deg']:.2f} deg "
+        print(f"  {common.parse_parameters(s)} seed {r['seed']}: {r['angle_of_repose_deg']:.2f} deg "
               f"(views sd {r['angle_of_repose_std_deg']:.2f}), height {r['heap_height_mm']:.2f} mm, "
               f"heap {r['heap_mass_g']:.2f} g of {r['fill_mass_g']:.2f} g, "
               f"at rest at {r['t_rest_s']:.2f} s")
@@ -141,7 +141,7 @@ def test_timeout_reports_no_number():
     assert rec["status"] == "timeout"
     assert "time limit" in rec["reason"]
     assert math.isnan(rec["angle_of_repose_deg"])
-    assert C.to_jsonable(rec)["angle_of_repose_deg"] is None
+    assert common.to_jsonable(rec)["angle_of_repose_deg"] is None
 
 
 @pytest.mark.parametrize("params, word", [
@@ -182,29 +182,29 @@ def test_presets_state_what_they_change():
 
 # ------------------------------------------------------------------ twins.common (shared)
 def test_common_parameters_and_json():
-    p = C.parse_parameters({"mu_r": 0.2}, ced=1e4, restitution=None)
+    p = common.parse_parameters({"mu_r": 0.2}, ced=1e4, restitution=None)
     assert p == {"restitution": 0.5, "mu_s": 0.5, "mu_r": 0.2, "ced": 1e4}
-    assert C.contact_law(p).mu_r == 0.2 and C.wall_law(p).cohesion is False
+    assert common.contact_law(p).mu_r == 0.2 and common.wall_law(p).cohesion is False
     with pytest.raises(ValueError, match="restitution"):
-        C.parse_parameters(restitution="high")
-    assert C.seed_list(3, 2) == [3, 3]
+        common.parse_parameters(restitution="high")
+    assert common.seed_list(3, 2) == [3, 3]
     with pytest.raises(ValueError, match="2 seeds for 3"):
-        C.seed_list([1, 2], 3)
-    j = C.to_jsonable({"a": np.float32(1.5), "b": [np.nan, np.inf], "c": np.arange(2),
+        common.seed_list([1, 2], 3)
+    j = common.to_jsonable({"a": np.float32(1.5), "b": [np.nan, np.inf], "c": np.arange(2),
                        "d": np.bool_(True)})
     assert json.loads(json.dumps(j)) == {"a": 1.5, "b": [None, None], "c": [0, 1], "d": True}
-    ns = C.add_common_arguments(__import__("argparse").ArgumentParser(), heap.PRESETS).parse_args(
+    ns = common.add_common_arguments(__import__("argparse").ArgumentParser(), heap.PRESETS).parse_args(
         ["--preset", "tiny", "--cor", "0.3", "--mu-s", "0.2", "--mu-r", "0.05", "--ced", "2e4",
          "--seed", "7", "--device", "cpu", "--json", "--out", "x"])
-    assert C.parameters_from_args(ns) == {"restitution": 0.3, "mu_s": 0.2, "mu_r": 0.05,
+    assert common.parameters_from_args(ns) == {"restitution": 0.3, "mu_s": 0.2, "mu_r": 0.05,
                                           "ced": 2e4}
     assert (ns.preset, ns.seed, ns.device, ns.json, ns.out) == ("tiny", 7, "cpu", True, "x")
 
 
 def test_common_pour_and_settle():
-    law = C.contact_law({})
-    sizes = C.narrow_distribution(3e-3)
-    sim, rest = C.pour_tube([150, 150], sizes, heap.get_preset("tiny").material, [law, law],
+    law = common.contact_law({})
+    sizes = common.narrow_distribution(3e-3)
+    sim, rest = common.pour_tube([150, 150], sizes, heap.get_preset("tiny").material, [law, law],
                             [1, 2], tube_radius=0.01, threshold=1e-9, time_limit=1.0, dt=4e-5,
                             device="cpu")
     assert rest.all_at_rest and np.all(rest.time_s <= 1.0)
@@ -212,11 +212,11 @@ def test_common_pour_and_settle():
         x, r = sim.positions(w), sim.radii(w)
         assert sim.active(w).all()
         assert np.all(np.hypot(x[:, 0], x[:, 1]) + r < 0.01 + 0.05 * r)
-        h = C.surface_height(x, r, tube_radius=0.01, cell=3e-3)
+        h = common.surface_height(x, r, tube_radius=0.01, cell=3e-3)
         phi = (4 / 3 * math.pi * r**3).sum() / (math.pi * 0.01**2 * h)
         assert 0.4 < phi < 0.7
     # the time limit is honoured and reported
-    sim, rest = C.pour_tube(150, sizes, heap.get_preset("tiny").material, [law], 1,
+    sim, rest = common.pour_tube(150, sizes, heap.get_preset("tiny").material, [law], 1,
                             tube_radius=0.01, threshold=1e-30, time_limit=0.06, dt=4e-5,
                             device="cpu")
     assert not rest.all_at_rest and math.isnan(rest.time_s[0])

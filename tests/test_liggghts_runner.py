@@ -1,4 +1,4 @@
-"""Tests of demwarp.liggghts: the LIGGGHTS reference runner and the shared analysis.
+"""Tests of twins.liggghts: the LIGGGHTS reference runner and the shared analysis.
 
 Tests that run LIGGGHTS are marked ``liggghts`` and skipped where the
 executable is missing; the analysis tests always run.  Every test takes a few
@@ -10,7 +10,7 @@ import math
 import numpy as np
 import pytest
 
-from demwarp import liggghts
+from twins import liggghts
 
 needs_liggghts = [
     pytest.mark.skipif(not liggghts.available(), reason="liggghts executable not on PATH"),

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from twins import measure as M
+from twins import measure
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "mcc"
 
@@ -24,7 +24,7 @@ DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "mcc"
 def surface_image(n, height_fn):
     """Bool drum image: powder where the pixel centre lies below y = height_fn(x) (px above
     the drum axis, x in px from the axis) and inside the drum circle."""
-    x = M.interface_x(n)
+    x = measure.interface_x(n)
     yc = n / 2.0 - (np.arange(n) + 0.5)
     X, Y = np.meshgrid(x, yc)
     return (Y < height_fn(X)) & (np.hypot(X, Y) <= n / 2.0)
@@ -58,38 +58,38 @@ def rgb_and_overlay(path):
 def test_straight_surface_angle(angle):
     n = 400
     img = surface_image(n, lambda x: -np.tan(np.radians(angle)) * x + 6.3)
-    r = M.measure_drum([img])
+    r = measure.measure_drum([img])
     assert abs(r["dynamic_angle_deg"] - angle) < 0.5
     assert abs(r["dynamic_angle_fit_deg"] - angle) < 0.2
     # a bed raised on the right is a drum turning counterclockwise
-    mirrored = M.interface(img[:, ::-1])
-    assert abs(M.dynamic_angle(mirrored, rotation="counterclockwise") - angle) < 0.5
-    assert M.dynamic_angle(mirrored) < 0
+    mirrored = measure.interface(img[:, ::-1])
+    assert abs(measure.dynamic_angle(mirrored, rotation="counterclockwise") - angle) < 0.5
+    assert measure.dynamic_angle(mirrored) < 0
 
 
 def test_interface_convention_and_crop():
     n = 200
     img = surface_image(n, lambda x: 10.25 + 0 * x)
-    y = M.interface(img, crop=0.10)
-    x = M.interface_x(n)
+    y = measure.interface(img, crop=0.10)
+    x = measure.interface_x(n)
     keep = np.abs(x) < 0.9 * n / 2 * 0.99
     # the upper edge of the first powder pixel: unbiased to within half a pixel
     assert np.all(np.abs(y[keep] - 10.25) <= 0.5)
     assert np.all(np.isnan(y[np.abs(x) > 0.9 * n / 2]))
     # powder up to the top of the crop circle: the surface is in the ring, so NaN
     full = surface_image(n, lambda x: 1e9 + 0 * x)
-    assert np.all(np.isnan(M.interface(full)))
+    assert np.all(np.isnan(measure.interface(full)))
     # no powder: NaN everywhere, and the angle cannot be measured
     empty = np.zeros((n, n), bool)
-    assert np.all(np.isnan(M.interface(empty)))
-    assert math.isnan(M.dynamic_angle(M.interface(empty)))
+    assert np.all(np.isnan(measure.interface(empty)))
+    assert math.isnan(measure.dynamic_angle(measure.interface(empty)))
 
 
 def test_cubic_recovered():
     n = 400
     a, b, c, d = -1.5e-5, 4.0e-4, -0.25, 6.0
     img = surface_image(n, lambda x: a * x**3 + b * x**2 + c * x + d)
-    r = M.cubic_fit(M.interface(img), diameter_m=0.084)
+    r = measure.cubic_fit(measure.interface(img), diameter_m=0.084)
     assert r["a_per_px2"] == pytest.approx(a, rel=0.01)
     assert r["b_per_px"] == pytest.approx(b, rel=0.05)
     assert r["c"] == pytest.approx(c, abs=0.005)
@@ -106,22 +106,22 @@ def test_cohesive_index_recovered():
     rng = np.random.default_rng(7)
     offsets = rng.normal(0.0, sigma, k)
     imgs = [surface_image(n, lambda x, o=o: -0.6 * x + 3.3 + o) for o in offsets]
-    r = M.measure_drum(imgs, diameter_m=0.084)
+    r = measure.measure_drum(imgs, diameter_m=0.084)
     expected = np.std(offsets)
     assert r["cohesive_index_px"] == pytest.approx(expected, abs=0.15)
     assert r["cohesive_index_px800"] == pytest.approx(r["cohesive_index_px"] * 800 / n)
     assert r["cohesive_index_mm"] == pytest.approx(r["cohesive_index_px"] * 84.0 / n)
     assert r["cohesive_columns"] > 250
     # a still surface has a zero cohesive index; a single image has none
-    still = M.measure_drum([imgs[0]] * 5)
+    still = measure.measure_drum([imgs[0]] * 5)
     assert still["cohesive_index_px"] == 0.0
-    assert math.isnan(M.measure_drum(imgs[0])["cohesive_index_mm"])
+    assert math.isnan(measure.measure_drum(imgs[0])["cohesive_index_mm"])
 
 
 def test_occupancy_image_discs_and_exposure():
     D = 0.084
     # one disc: pixel area about pi r^2
-    occ = M.drum_occupancy_image([[0.003, -0.002]], 0.002, D, px=400, supersample=2)
+    occ = measure.drum_occupancy_image([[0.003, -0.002]], 0.002, D, px=400, supersample=2)
     area_px = occ.sum() * (D / 400) ** 2
     assert area_px == pytest.approx(math.pi * 0.002**2, rel=0.02)
     assert occ.max() == 1.0 and occ.min() == 0.0
@@ -132,9 +132,9 @@ def test_occupancy_image_discs_and_exposure():
     X, Z = np.meshgrid(xs, zs)
     pos = np.column_stack([X.ravel(), Z.ravel()])
     pos = pos[np.hypot(pos[:, 0], pos[:, 1]) < 0.042 - r]
-    frames = [M.drum_occupancy_image(pos + [0.0, dz], r, D, px=400) for dz in (-0.0004, 0.0, 0.0004)]
-    img = M.binarise_occupancy(np.mean(frames, axis=0))
-    y = M.interface(img)
+    frames = [measure.drum_occupancy_image(pos + [0.0, dz], r, D, px=400) for dz in (-0.0004, 0.0, 0.0004)]
+    img = measure.binarise_occupancy(np.mean(frames, axis=0))
+    y = measure.interface(img)
     mid = np.isfinite(y)
     top_px = (0.005 + 0.0) / (D / 400)  # top of the middle frame, where 2 of 3 frames agree
     assert abs(np.nanmedian(y[mid]) - top_px) <= 1.0
@@ -142,27 +142,27 @@ def test_occupancy_image_discs_and_exposure():
 
 def test_drum_bad_input():
     with pytest.raises(ValueError, match="square"):
-        M.interface(np.zeros((10, 12), bool))
+        measure.interface(np.zeros((10, 12), bool))
     with pytest.raises(ValueError, match="bool"):
-        M.interface(np.full((10, 10), 0.5))
+        measure.interface(np.full((10, 10), 0.5))
     with pytest.raises(ValueError, match="empty"):
-        M.interface(np.zeros((0, 0), bool))
+        measure.interface(np.zeros((0, 0), bool))
     with pytest.raises(ValueError, match="crop"):
-        M.interface(np.zeros((10, 10), bool), crop=1.5)
+        measure.interface(np.zeros((10, 10), bool), crop=1.5)
     with pytest.raises(ValueError, match="positions_xz"):
-        M.drum_occupancy_image([[np.nan, 0.0]], 0.001, 0.084)
+        measure.drum_occupancy_image([[np.nan, 0.0]], 0.001, 0.084)
     with pytest.raises(ValueError, match="radii"):
-        M.drum_occupancy_image([[0.0, 0.0]], -0.001, 0.084)
+        measure.drum_occupancy_image([[0.0, 0.0]], -0.001, 0.084)
     with pytest.raises(ValueError, match="diameter"):
-        M.drum_occupancy_image([[0.0, 0.0]], 0.001, 0.0)
+        measure.drum_occupancy_image([[0.0, 0.0]], 0.001, 0.0)
     with pytest.raises(ValueError, match="images"):
-        M.measure_drum([])
+        measure.measure_drum([])
     with pytest.raises(ValueError, match="images\\[1\\]"):
-        M.measure_drum([np.zeros((10, 10), bool), np.zeros((12, 12), bool)])
+        measure.measure_drum([np.zeros((10, 10), bool), np.zeros((12, 12), bool)])
     with pytest.raises(ValueError, match="interfaces"):
-        M.cohesive_index(np.zeros((1, 10)))
+        measure.cohesive_index(np.zeros((1, 10)))
     with pytest.raises(ValueError, match="rotation"):
-        M.dynamic_angle(np.zeros(10), rotation="up")
+        measure.dynamic_angle(np.zeros(10), rotation="up")
 
 
 # --------------------------------------------------------------------------- GranuDrum, real images
@@ -171,7 +171,7 @@ def test_drum_bad_input():
 @pytest.mark.parametrize("name", sorted(set(JPEGS.values()) | {"granudrum_mcc_30rpm_avg_cg-example.jpg"}))
 def test_real_overlays_are_not_powder(name):
     path = need(name)
-    img = M.load_drum_image(path)
+    img = measure.load_drum_image(path)
     a, chroma = rgb_and_overlay(path)
     red = (a[..., 0] > 150) & (a[..., 1] < 80) & (a[..., 2] < 80)
     assert red.sum() > 2000  # the wall circle
@@ -184,13 +184,13 @@ def test_real_overlays_are_not_powder(name):
 @pytest.mark.parametrize("name", sorted(set(JPEGS.values()) | {"granudrum_mcc_30rpm_avg_cg-example.jpg"}))
 def test_real_interface_lies_below_the_traces(name):
     path = need(name)
-    img = M.load_drum_image(path)
+    img = measure.load_drum_image(path)
     _, chroma = rgb_and_overlay(path)
     n = img.shape[0]
-    y = M.interface(img)
+    y = measure.interface(img)
     rows = n / 2 - y  # row of the first powder pixel
     yc = n / 2 - (np.arange(n) + 0.5)
-    xc = M.interface_x(n)
+    xc = measure.interface_x(n)
     rr = np.hypot(*np.meshgrid(xc, yc))
     traces = (chroma >= 40) & (rr < 0.9 * n / 2)  # the coloured interface traces, not the wall circle
     checked = above = 0
@@ -207,7 +207,7 @@ def test_real_binarised_bmp_is_read_exactly():
     from PIL import Image
 
     path = need("granudrum_mcc_45rpm.bmp")
-    img = M.load_drum_image(path)
+    img = measure.load_drum_image(path)
     grey = np.asarray(Image.open(path))
     assert np.mean(img == (grey == 20)) > 0.999
 
@@ -215,7 +215,7 @@ def test_real_binarised_bmp_is_read_exactly():
 def _angles(names):
     out = {}
     for rpm, name in names.items():
-        r = M.measure_drum([M.load_drum_image(need(name))])
+        r = measure.measure_drum([measure.load_drum_image(need(name))])
         out[rpm] = r
     return out
 
@@ -254,7 +254,7 @@ def test_real_images_report():
     print()
     print(f"{'image':40s} {'px':>4s} {'angle':>7s} {'fit':>7s} {'rms px':>7s} {'a 1/mm2':>10s}")
     for name, documented in DOCUMENTED.items():
-        r = M.measure_drum([M.load_drum_image(need(name))])
+        r = measure.measure_drum([measure.load_drum_image(need(name))])
         print(f"{name:40s} {r['px']:4d} {r['dynamic_angle_deg']:7.2f} {r['dynamic_angle_fit_deg']:7.2f} "
               f"{r['cubic_rms_px']:7.2f} {r['cubic_a_per_mm2']:10.3e}")
         assert abs(r["dynamic_angle_deg"] - documented) < 1.0
@@ -306,44 +306,44 @@ def cone_of_spheres(slope_deg, base=0.040, r=0.0005, spacing=None, offset=True, 
 
 def test_heap_cone_30deg():
     pos = cone_of_spheres(30.0)
-    r = M.heap_angle(pos, 0.0005, n_views=16)
+    r = measure.heap_angle(pos, 0.0005, n_views=16)
     # 30 deg within 1 deg is asked for; the construction above makes the bias tiny
     assert abs(r["angle_deg"] - 30.0) < 0.3
     assert r["angles_deg"].shape == (16,)
     assert r["angle_std_deg"] < 0.1
     assert r["height_m"] == pytest.approx(0.020 * math.tan(math.radians(30.0)), abs=0.0003)
     # the naive cone (outer centres on the surface) reads too steep by about a degree
-    naive = M.heap_angle(cone_of_spheres(30.0, offset=False), 0.0005, n_views=4)
+    naive = measure.heap_angle(cone_of_spheres(30.0, offset=False), 0.0005, n_views=4)
     assert naive["angle_deg"] > r["angle_deg"] + 0.7
 
 
 def test_heap_silhouette_single_sphere():
     r = 0.003
     res = 20000.0
-    sil = M.heap_silhouette([[0.001, 0.002, 0.005]], r, 0.3, px_per_m=res)
+    sil = measure.heap_silhouette([[0.001, 0.002, 0.005]], r, 0.3, px_per_m=res)
     assert sil.sum() / res**2 == pytest.approx(math.pi * r**2, rel=0.01)
     # a sphere centred on the support's face shows only its upper half
-    half = M.heap_silhouette([[0.0, 0.0, 0.0]], r, 0.0, px_per_m=res)
+    half = measure.heap_silhouette([[0.0, 0.0, 0.0]], r, 0.0, px_per_m=res)
     assert half.sum() / res**2 == pytest.approx(0.5 * math.pi * r**2, rel=0.01)
     # outside the base width (off the support) it does not count
-    off = M.heap_silhouette([[0.0, 0.030, 0.005]], r, 0.0, px_per_m=res)
+    off = measure.heap_silhouette([[0.0, 0.030, 0.005]], r, 0.0, px_per_m=res)
     assert off.sum() == 0
     # view direction: seen along y, a sphere at y = 0.030 projects onto the axis
-    along = M.heap_silhouette([[0.0, 0.030, 0.005]], r, math.pi / 2, px_per_m=res)
+    along = measure.heap_silhouette([[0.0, 0.030, 0.005]], r, math.pi / 2, px_per_m=res)
     assert along.sum() > 0
 
 
 def test_heap_bad_input():
     with pytest.raises(ValueError, match="positions"):
-        M.heap_angle(np.zeros((5, 2)), 0.001)
+        measure.heap_angle(np.zeros((5, 2)), 0.001)
     with pytest.raises(ValueError, match="positions"):
-        M.heap_angle(np.zeros((0, 3)), 0.001)
+        measure.heap_angle(np.zeros((0, 3)), 0.001)
     with pytest.raises(ValueError, match="radii"):
-        M.heap_angle(np.zeros((2, 3)), [0.001, 0.0])
+        measure.heap_angle(np.zeros((2, 3)), [0.001, 0.0])
     with pytest.raises(ValueError, match="base_diameter"):
-        M.heap_angle(np.zeros((2, 3)), 0.001, base_diameter=-1)
+        measure.heap_angle(np.zeros((2, 3)), 0.001, base_diameter=-1)
     with pytest.raises(ValueError, match="view_angle"):
-        M.heap_silhouette(np.zeros((2, 3)), 0.001, float("nan"))
+        measure.heap_silhouette(np.zeros((2, 3)), 0.001, float("nan"))
 
 
 # --------------------------------------------------------------------------- GranuFlow: mass flow rate
@@ -362,7 +362,7 @@ def record(segments, dt=0.01, t_end=4.0, noise=0.0, seed=0):
 
 def test_flow_rate_constant_slope():
     t, m = record([(0.4, 0.020)], noise=2e-5)
-    r = M.mass_flow_rate(t, m, window=0.5)
+    r = measure.mass_flow_rate(t, m, window=0.5)
     assert r["flowing"] and not r["clogged"] and not r["stopped"]
     assert r["mass_flow_rate_kg_s"] == pytest.approx(0.020, rel=0.005)
     assert r["window_start_s"] >= 0.4 - 1e-9
@@ -372,7 +372,7 @@ def test_flow_rate_constant_slope():
 
 def test_flow_rate_clog_gives_zero():
     t, m = record([(0.3, 0.010), (1.1, 0.0)], noise=1e-5)
-    r = M.mass_flow_rate(t, m)
+    r = measure.mass_flow_rate(t, m)
     assert r["flowing"] is False and r["clogged"] is True and r["stopped"] is True
     assert r["mass_flow_rate_kg_s"] == 0.0
     assert math.isnan(r["window_r"])
@@ -383,16 +383,16 @@ def test_flow_rate_clog_gives_zero():
 
 def test_flow_rate_no_flow():
     t, m = record([(0.3, 0.0004), (1.0, 0.0)])  # a few particles, 0.28 g
-    r = M.mass_flow_rate(t, m)
+    r = measure.mass_flow_rate(t, m)
     assert r["flowing"] is False and r["mass_flow_rate_kg_s"] == 0.0
     assert "no flow" in r["reason"]
     t, m = record([])
-    assert M.mass_flow_rate(t, m)["flowing"] is False
+    assert measure.mass_flow_rate(t, m)["flowing"] is False
 
 
 def test_flow_rate_arch_then_restart():
     t, m = record([(0.2, 0.015), (1.0, 0.0), (1.6, 0.015)], noise=1e-5)
-    r = M.mass_flow_rate(t, m)
+    r = measure.mass_flow_rate(t, m)
     assert r["flowing"] and r["stopped"] and not r["clogged"]
     assert r["t_arrest_s"] == pytest.approx(1.0, abs=0.1)
     assert r["t_restart_s"] == pytest.approx(1.6, abs=0.1)
@@ -401,25 +401,25 @@ def test_flow_rate_arch_then_restart():
 
 def test_flow_rate_tube_emptied():
     t, m = record([(0.3, 0.160), (1.3, 0.0)])  # 160 g discharged out of 199 g, then empty
-    r = M.mass_flow_rate(t, m, fill_mass=0.199)
+    r = measure.mass_flow_rate(t, m, fill_mass=0.199)
     assert r["flowing"] and r["emptied"] and not r["clogged"]
     assert r["mass_flow_rate_kg_s"] == pytest.approx(0.160, rel=0.005)
     # without the fill mass a final stop cannot be told from a clog (documented)
-    assert M.mass_flow_rate(t, m)["clogged"] is True
+    assert measure.mass_flow_rate(t, m)["clogged"] is True
 
 
 def test_flow_rate_bad_input():
     t, m = record([(0.3, 0.01)])
     with pytest.raises(ValueError, match="mass"):
-        M.mass_flow_rate(t, np.where(t > 1, np.nan, m))
+        measure.mass_flow_rate(t, np.where(t > 1, np.nan, m))
     with pytest.raises(ValueError, match="t must be strictly increasing"):
-        M.mass_flow_rate(t[::-1], m)
+        measure.mass_flow_rate(t[::-1], m)
     with pytest.raises(ValueError, match="window"):
-        M.mass_flow_rate(t, m, window=10.0)
+        measure.mass_flow_rate(t, m, window=10.0)
     with pytest.raises(ValueError, match="window"):
-        M.mass_flow_rate(t, m, window=0.0)
+        measure.mass_flow_rate(t, m, window=0.0)
     with pytest.raises(ValueError, match="mass has shape"):
-        M.mass_flow_rate(t, m[:-1])
+        measure.mass_flow_rate(t, m[:-1])
 
 
 # --------------------------------------------------------------------------- Beverloo
@@ -446,7 +446,7 @@ def test_beverloo_recovers_synthetic_parameters():
     est, err = [], []
     for _ in range(200):
         W = clean * (1 + 0.02 * rng.standard_normal(D.size))
-        r = M.beverloo_fit(D, W)
+        r = measure.beverloo_fit(D, W)
         assert r["ok"] and r["n_flowing"] == 5
         est.append([r["C_kg_m3"], r["Dmin_m"]])
         err.append([r["C_err_kg_m3"], r["Dmin_err_m"]])
@@ -461,7 +461,7 @@ def test_beverloo_recovers_synthetic_parameters():
     assert np.all(np.median(np.abs(est - truth) / err, axis=0) < 1.2)
     # one realisation: within 3 standard uncertainties
     W = clean * (1 + 0.02 * np.random.default_rng(11).standard_normal(D.size))
-    r = M.beverloo_fit(D, W)
+    r = measure.beverloo_fit(D, W)
     assert abs(r["C_kg_m3"] - C) < 3 * r["C_err_kg_m3"]
     assert abs(r["Dmin_m"] - Dmin) < 3 * r["Dmin_err_m"]
 
@@ -474,7 +474,7 @@ def test_beverloo_absolute_weighting_with_constant_noise():
     est, err = [], []
     for _ in range(200):
         W = clean + 0.002 * clean.max() * rng.standard_normal(D.size)
-        r = M.beverloo_fit(D, W, weighting="absolute")
+        r = measure.beverloo_fit(D, W, weighting="absolute")
         est.append([r["C_kg_m3"], r["Dmin_m"]])
         err.append([r["C_err_kg_m3"], r["Dmin_err_m"]])
     est, err = np.array(est), np.array(err)
@@ -486,8 +486,8 @@ def test_beverloo_absolute_weighting_with_constant_noise():
 def test_beverloo_mcc_measured_set_b():
     D = ORIFICES_MM / 1000
     W = MCC_B_G_S / 1000
-    r = M.beverloo_fit(D, W)
-    u = M.beverloo_fit(D, W, weighting="absolute")
+    r = measure.beverloo_fit(D, W)
+    u = measure.beverloo_fit(D, W, weighting="absolute")
     print()
     for label, q in (("relative", r), ("unweighted", u)):
         print(f"MCC set B, {label}: C = {q['C_kg_m3']:.1f} +/- {q['C_err_kg_m3']:.1f} kg/m3, "
@@ -500,7 +500,7 @@ def test_beverloo_mcc_measured_set_b():
     assert 0.0012 < r["Dmin_m"] < 0.0048
     assert r["C_err_kg_m3"] < 0.05 * r["C_kg_m3"]
     # the classic form with a bulk density: c = C / rho, k = Dmin / d
-    cl = M.beverloo_classic(D, W, rho_b=950.0, d_particle=0.0012)
+    cl = measure.beverloo_classic(D, W, rho_b=950.0, d_particle=0.0012)
     print(f"MCC set B, rho_b = 950 kg/m3 assumed, d = 1.2 mm: c = {cl['c']:.3f}, k = {cl['k']:.2f}")
     assert cl["c"] == pytest.approx(r["C_kg_m3"] / 950.0, rel=1e-6)
     assert cl["k"] == pytest.approx(r["Dmin_m"] / 0.0012, rel=1e-6)
@@ -510,15 +510,15 @@ def test_beverloo_mcc_measured_set_b():
 def test_beverloo_fewer_than_three_flowing():
     D = ORIFICES_MM / 1000
     W = np.array([0, 0, 0, 0, 0, 0.081, 0.160])
-    r = M.beverloo_fit(D, W)
+    r = measure.beverloo_fit(D, W)
     assert r["ok"] is False and r["n_flowing"] == 2
     assert math.isnan(r["C_kg_m3"]) and math.isnan(r["Dmin_m"]) and math.isnan(r["C_err_kg_m3"])
     assert "3" in r["reason"]
     # an explicit flowing mask wins over W > 0
     W2 = MCC_B_G_S / 1000
     fl = np.array([0, 0, 0, 0, 1, 1, 0], bool)
-    assert M.beverloo_fit(D, W2, flowing=fl)["ok"] is False
-    assert M.beverloo_classic(D, W, 950.0, 0.0012)["ok"] is False
+    assert measure.beverloo_fit(D, W2, flowing=fl)["ok"] is False
+    assert measure.beverloo_classic(D, W, 950.0, 0.0012)["ok"] is False
 
 
 def test_beverloo_xarray():
@@ -530,46 +530,46 @@ def test_beverloo_xarray():
     W3 = np.array([0, 0, 0, 0, 0, 0.05, 0.1])
     da = xr.DataArray(np.stack([W1, W2, W3]), dims=("sample", "orifice_mm"),
                       coords={"sample": [0, 1, 2], "orifice_mm": ORIFICES_MM})
-    ds = M.beverloo_fit(D, da)
+    ds = measure.beverloo_fit(D, da)
     assert isinstance(ds, xr.Dataset)
     assert ds["C_kg_m3"].dims == ("sample",)
     assert ds["C_kg_m3"].attrs["units"] == "kg m-3"
-    ref = M.beverloo_fit(D, W1)
+    ref = measure.beverloo_fit(D, W1)
     assert float(ds["C_kg_m3"][0]) == pytest.approx(ref["C_kg_m3"])
     assert float(ds["Dmin_m"][1]) == pytest.approx(0.003, rel=1e-4)
     assert bool(ds["ok"][2]) is False and np.isnan(float(ds["C_kg_m3"][2]))
     # a 1-D DataArray gives the plain dict; D may be a DataArray coordinate
-    one = M.beverloo_fit(da["orifice_mm"] / 1000, da.sel(sample=0))
+    one = measure.beverloo_fit(da["orifice_mm"] / 1000, da.sel(sample=0))
     assert isinstance(one, dict) and one["C_kg_m3"] == pytest.approx(ref["C_kg_m3"])
     # classic form with a per-orifice flowing density
     rho = xr.full_like(da, 900.0)
-    cl = M.beverloo_classic(D, da, rho, 0.0012)
+    cl = measure.beverloo_classic(D, da, rho, 0.0012)
     assert float(cl["c"][0]) == pytest.approx(ref["C_kg_m3"] / 900.0, rel=1e-6)
 
 
 def test_flowing_density():
     W, v = 0.046, 0.0276  # kg/s, m/s
-    rho = M.flowing_density(W, v)
+    rho = measure.flowing_density(W, v)
     assert rho == pytest.approx(4 * W / (math.pi * 0.0475**2 * v))
-    arr = M.flowing_density(np.array([0.0, 0.01]), np.array([0.0, 0.01]))
+    arr = measure.flowing_density(np.array([0.0, 0.01]), np.array([0.0, 0.01]))
     assert math.isnan(arr[0]) and arr[1] == pytest.approx(4 * 0.01 / (math.pi * 0.0475**2 * 0.01))
     with pytest.raises(ValueError, match="v_top"):
-        M.flowing_density(0.01, 0.0)
+        measure.flowing_density(0.01, 0.0)
     with pytest.raises(ValueError, match="tube_diameter"):
-        M.flowing_density(0.01, 0.01, tube_diameter=0.0)
+        measure.flowing_density(0.01, 0.01, tube_diameter=0.0)
     with pytest.raises(ValueError, match="W"):
-        M.flowing_density(np.nan, 0.01)
+        measure.flowing_density(np.nan, 0.01)
 
 
 def test_beverloo_bad_input():
     D = ORIFICES_MM / 1000
     with pytest.raises(ValueError, match="W has shape"):
-        M.beverloo_fit(D, np.ones(3))
+        measure.beverloo_fit(D, np.ones(3))
     with pytest.raises(ValueError, match="D"):
-        M.beverloo_fit(-D, np.ones(7))
+        measure.beverloo_fit(-D, np.ones(7))
     with pytest.raises(ValueError, match="NaN"):
-        M.beverloo_fit(D, np.full(7, np.nan))
+        measure.beverloo_fit(D, np.full(7, np.nan))
     with pytest.raises(ValueError, match="d_particle"):
-        M.beverloo_classic(D, np.ones(7), 900.0, 0.0)
+        measure.beverloo_classic(D, np.ones(7), 900.0, 0.0)
     with pytest.raises(ValueError, match="D"):
-        M.beverloo_fit([], [])
+        measure.beverloo_fit([], [])

@@ -11,6 +11,7 @@ import xarray as xr
 sys.path.insert(0, str(Path(__file__).parent))
 
 import fake_twin  # noqa: E402
+import twins  # noqa: E402
 from studies import designs, runner  # noqa: E402
 from studies.analysis import analyze_run  # noqa: E402
 from studies.report import write_report  # noqa: E402
@@ -18,8 +19,7 @@ from studies.report import write_report  # noqa: E402
 
 @pytest.fixture
 def fake(monkeypatch, tmp_path):
-    monkeypatch.setitem(runner.TWINS, "drum", runner.TwinAdapter(
-        "fake_twin:run_fake_batch", "rpm", lambda rec: runner.flatten_generic(rec, "rpm")))
+    monkeypatch.setitem(twins.TWINS, "drum", fake_twin.TWIN)
     log = tmp_path / "calls.log"
     monkeypatch.setattr(fake_twin, "LOG", str(log))
     monkeypatch.setattr(fake_twin, "INTERRUPT_AFTER", None)
@@ -159,7 +159,7 @@ def test_analyze_and_report(fake, tmp_path):
 
 def test_bad_study_input(tmp_path):
     with pytest.raises(ValueError, match="twin"):
-        runner.adapter("nope")
+        twins.get_twin("nope")
     with pytest.raises(ValueError, match="limit"):
         runner.sample_table(spec(), limit=0)
 

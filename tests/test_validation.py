@@ -7,7 +7,8 @@ import sys
 
 import pytest
 
-from demwarp import liggghts, validate
+from twins import liggghts
+from twins import validation as validate
 
 needs_liggghts = pytest.mark.skipif(not liggghts.available(), reason="liggghts not installed")
 

@@ -1,0 +1,20 @@
+"""The instruments: digital twins of the Granutools GranuHeap, GranuFlow and GranuDrum,
+each behind one protocol (:class:`twins.common.Twin`), their measurements
+(:mod:`twins.measure`), the validation rigs of the engine (:mod:`twins.validation`)
+and the LIGGGHTS reference runner (:mod:`twins.liggghts`).
+
+:data:`TWINS` is the registry: name -> :class:`~twins.common.Twin`.  Adding a twin is a
+module with a ``TWIN`` and one entry here.
+"""
+
+from . import drum, flow, heap
+from .common import Twin
+
+TWINS: dict[str, Twin] = {t.name: t for t in (heap.TWIN, flow.TWIN, drum.TWIN)}
+
+
+def get_twin(name: str) -> Twin:
+    """The twin called ``name``; ValueError naming the known ones otherwise."""
+    if name not in TWINS:
+        raise ValueError(f"unknown twin {name!r}; the twins are {', '.join(TWINS)}")
+    return TWINS[name]

@@ -1,10 +1,11 @@
 """What the digital twins share: presets, parameters, the record, the fill, the CLI options.
 
-* **Parameters** (:func:`parse_parameters`): the four particle properties the reference
-  study varies, ``restitution`` (e, in (0, 1]), ``mu_s``, ``mu_r`` (>= 0) and ``ced``
-  (J/m^3, >= 0); defaults :data:`DEFAULT_PARAMETERS`. A bad value raises ``ValueError``
-  naming it. Walls share the particle set without cohesion (the reference twins' choice,
-  :func:`demwarp.materials.wall_law_from`).
+* **Parameters** (:data:`PARAMETERS`, :func:`parse_parameters`): the catalogue of every
+  parameter (the four particle properties the reference study varies, ``restitution``,
+  ``mu_s``, ``mu_r``, ``ced``, and the model extensions), each with unit, range, default
+  and meaning; a parameter set is checked once into a :class:`ParameterSet`. A bad value
+  raises ``ValueError`` naming it. Walls share the particle set without cohesion (the
+  reference twins' choice, :func:`demwarp.materials.wall_law_from`).
 * **Presets** (:class:`Preset`): frozen dataclasses. ``paper`` is the reference procedure;
   the smaller ones keep the geometry and change particle size, count, time step or
   procedure speeds; :meth:`Preset.changes` lists every field that differs from ``paper``,
@@ -19,7 +20,9 @@
   reference twins' insertion), then settling under gravity until the kinetic energy per
   particle is below a threshold, with a time limit (a timeout is reported, not hidden).
 * **Command line** (:func:`add_common_arguments`, :func:`parameters_from_args`,
-  :func:`emit`): ``--preset --cor --mu-s --mu-r --ced --seed --device --json --out``.
+  :func:`emit`): ``--preset``, a flag for every catalogue parameter (``--restitution``
+  or ``--cor``, ``--mu-s``, ``--mu-r``, ``--ced``, ``--rolling-damping`` ...),
+  ``--seed --device --json --out``.
 """
 
 from __future__ import annotations
@@ -33,21 +36,25 @@ from pathlib import Path
 
 import numpy as np
 
-from demwarp.materials import (EXTENSIONS, ContactLaw, Material, SizeDistribution,
-                               finite_number, stable_time_step, time_step_limits,
+from demwarp.materials import EXTENSIONS, ContactLaw, Material, Parameter
+from demwarp.materials import PARAMETERS as ENGINE_PARAMETERS
+from demwarp.materials import (SizeDistribution, stable_time_step, time_step_limits,
                                wall_law_from)
 
-PARAMETER_NAMES = ("restitution", "mu_s", "mu_r", "ced")
-DEFAULT_PARAMETERS = {"restitution": 0.5, "mu_s": 0.5, "mu_r": 0.1, "ced": 0.0}
-PARAMETER_UNITS = {"restitution": "1", "mu_s": "1", "mu_r": "1", "ced": "J m-3"}
-EXTENSION_PARAMETERS = {**EXTENSIONS, "psd_width": 1.0}
-"""Model extensions a twin takes as parameters, with their null values (the base model):
-the contact-law extensions of :class:`demwarp.materials.ContactLaw` and ``psd_width``,
-the spread of the size distribution in log-diameter about its D[4,3]
-(:meth:`demwarp.materials.SizeDistribution.widened`)."""
-EXTENSION_UNITS = {"wall_friction": "1", "wall_ced": "J m-3", "rolling_damping": "1",
-                   "cohesion_range": "1", "restitution_slope": "s m-1", "air_drag": "1",
-                   "psd_width": "1"}
+PARAMETERS = {**ENGINE_PARAMETERS, "psd_width": Parameter(
+    "psd_width", "1", 1.0, (0.0, None),
+    "spread of the size distribution in log-diameter, times the preset's",
+    search=(0.3, 2.0))}
+"""The parameter catalogue: every parameter a twin takes, with unit, null value, range,
+meaning, default and default search bounds.  The engine's (the contact law's,
+:data:`demwarp.materials.PARAMETERS`) and ``psd_width``, the spread of the size
+distribution in log-diameter about its D[4,3]
+(:meth:`demwarp.materials.SizeDistribution.widened`).  CLI flags, study designs,
+discrepancy candidates, dataset attributes and the README table derive from it."""
+PARAMETER_NAMES = tuple(n for n, p in PARAMETERS.items() if p.kind == "base")
+DEFAULT_PARAMETERS = {n: PARAMETERS[n].default for n in PARAMETER_NAMES}
+EXTENSION_PARAMETERS = {n: p.null for n, p in PARAMETERS.items() if p.kind == "extension"}
+"""Model extensions a twin takes as parameters, with their null values (the base model)."""
 NOMINAL_PACKING = 0.60
 """Solid fraction assumed to turn a nominal fill level into a particle count."""
 
@@ -55,38 +62,50 @@ NOMINAL_PACKING = 0.60
 # ----------------------------------------------------------------------------------
 # Parameters
 # ----------------------------------------------------------------------------------
-_number = finite_number  # the engine's check: a finite float or a ValueError naming it
+class ParameterSet(dict):
+    """A checked, complete parameter set (read-only): the base parameters, and the
+    extensions that were given.  :func:`parse_parameters` returns one and passes one
+    through unchecked, so a set is parsed once however often it is handed on; its
+    contact law is built once too."""
+
+    def _read_only(self, *args, **kwargs):
+        raise TypeError("a ParameterSet is read-only; build a new one with parse_parameters")
+
+    __setitem__ = __delitem__ = update = pop = popitem = clear = setdefault = _read_only
+
+    @property
+    def contact_law(self) -> ContactLaw:
+        law = self.__dict__.get("_law")
+        if law is None:
+            ext = {k: self[k] for k in EXTENSIONS if k in self}
+            law = ContactLaw(self["restitution"], self["mu_s"], self["mu_r"], self["ced"], **ext)
+            self.__dict__["_law"] = law
+        return law
 
 
-def parse_parameters(params=None, **overrides) -> dict:
-    """A complete, checked parameter dict from ``params`` (a mapping or None) and keyword
-    overrides (None values are ignored).  Missing names take :data:`DEFAULT_PARAMETERS`;
-    unknown names, restitution outside (0, 1] and negative mu_s, mu_r or ced raise
-    ``ValueError`` naming the value.  Model extensions (:data:`EXTENSION_PARAMETERS`)
-    are kept only where given, and must be >= 0."""
+def parse_parameters(params=None, **overrides) -> ParameterSet:
+    """A complete, checked parameter set from ``params`` (a mapping or None) and keyword
+    overrides (None values are ignored).  Missing base parameters take their catalogue
+    defaults (:data:`PARAMETERS`); unknown names and values outside the catalogue's
+    ranges raise ``ValueError`` naming the value.  Model extensions are kept only where
+    given.  A :class:`ParameterSet` without overrides is returned as it is."""
+    if isinstance(params, ParameterSet) and not any(v is not None for v in overrides.values()):
+        return params
     out = dict(DEFAULT_PARAMETERS)
     given = {} if params is None else dict(params)
     given.update({k: v for k, v in overrides.items() if v is not None})
     for key, value in given.items():
-        if key not in PARAMETER_NAMES and key not in EXTENSION_PARAMETERS:
+        if key not in PARAMETERS:
             raise ValueError(f"unknown parameter {key!r}; the parameters are "
                              f"{', '.join(PARAMETER_NAMES)} and the extensions "
                              f"{', '.join(EXTENSION_PARAMETERS)}")
-        out[key] = _number(key, value)
-    e = out["restitution"]
-    if not 0.0 < e <= 1.0:
-        raise ValueError(f"restitution must be in (0, 1], got {e!r}")
-    for key in ("mu_s", "mu_r", "ced", *EXTENSION_PARAMETERS):
-        if key in out and out[key] < 0.0:
-            raise ValueError(f"{key} must be >= 0, got {out[key]!r}")
-    return out
+        out[key] = PARAMETERS[key].check(value)
+    return ParameterSet(out)
 
 
 def contact_law(params: dict) -> ContactLaw:
-    """The particle-particle law of a (checked) parameter dict."""
-    p = parse_parameters(params)
-    ext = {k: p[k] for k in EXTENSIONS if k in p}
-    return ContactLaw(p["restitution"], p["mu_s"], p["mu_r"], p["ced"], **ext)
+    """The particle-particle law of a parameter set."""
+    return parse_parameters(params).contact_law
 
 
 def particle_sizes(preset: "Preset", params: dict) -> SizeDistribution:
@@ -266,7 +285,7 @@ def make_record(twin: str, preset: Preset, parameters: dict, seed: int, *,
         "n_particles": int(n_particles),
     }
     rec.update(measures)
-    u = {f"parameters.{k}": v for k, v in PARAMETER_UNITS.items()}
+    u = {f"parameters.{k}": PARAMETERS[k].unit for k in parameters if k in PARAMETERS}
     u.update({"simulated_s": "s", "wall_s": "s"})
     u.update(units or {})
     rec["units"] = u
@@ -291,10 +310,6 @@ def to_jsonable(obj):
     if obj is None or isinstance(obj, str):
         return obj
     return str(obj)
-
-
-def nan_if_none(x) -> float:
-    return float("nan") if x is None else float(x)
 
 
 # ----------------------------------------------------------------------------------
@@ -439,15 +454,52 @@ def surface_height(positions, radii, *, tube_radius: float, cell: float,
     return float(h[0]) if single else h
 
 
-def world_snapshot(sim, world: int) -> dict:
-    """The active particles of one world as a :func:`demwarp.io.write_vtk` snapshot."""
-    sl = sim.model.world_slice(world)
-    keep = sim.active(world)
-    idx = np.arange(sl.stop - sl.start)
-    return {"position": sim.positions(world)[keep], "radius": sim.radii(world)[keep],
-            "velocity": sim.velocities(world)[keep], "spin": sim.spins(world)[keep],
-            "world": np.full(int(keep.sum()), world, dtype=int), "index": idx[keep],
-            "time": sim.time, "step": sim.steps}
+# ----------------------------------------------------------------------------------
+# The twin protocol
+# ----------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Condition:
+    """An operating condition of a twin: ``name`` (also the dataset dimension and the
+    measured-data column), ``unit``, ``meaning``; ``optional``: an observation may leave
+    it out (the preset's own value is then used, given to ``run_batch`` as None)."""
+
+    name: str
+    unit: str
+    meaning: str
+    optional: bool = False
+
+
+@dataclass(frozen=True)
+class Twin:
+    """A digital twin behind the one protocol that studies, calibration and the command
+    line use.
+
+    ``run_batch(sets, *, conditions=None, preset="tiny", seeds=0, device=None,
+    progress=None) -> records``: one record per parameter set, every set a world of one
+    batched simulation; ``conditions`` maps the twin's condition name to its values
+    (None: the preset's).  ``flatten(record)`` lays a record out as
+    ``{key: (value or list, unit, dimension or None)}`` for a dataset;
+    ``values(record, measure)`` gives a measure at each condition value, in order.
+    ``measures``: the measures a measured-data file may give, name -> unit.
+    """
+
+    name: str
+    instrument: str
+    presets: dict
+    condition: Condition | None
+    measures: dict
+    run_batch: object
+    flatten: object
+    values: object
+    cli: object
+
+    def get_preset(self, name) -> Preset:
+        return get_preset(self.presets, name, self.instrument)
+
+
+def record_units(rec: dict, key: str, default: str = "1") -> str:
+    """The unit a record gives for ``key``."""
+    return (rec.get("units") or {}).get(key, default)
 
 
 # ----------------------------------------------------------------------------------
@@ -460,15 +512,12 @@ def add_common_arguments(parser: argparse.ArgumentParser, presets: dict,
     help of ``--preset`` and ``--out``)."""
     parser.add_argument("--preset", default=default, choices=list(presets),
                         help=preset_help or "fidelity preset (default %(default)s)")
-    parser.add_argument("--cor", type=float, default=None, metavar="E",
-                        help=f"coefficient of restitution in (0, 1] "
-                             f"(default {DEFAULT_PARAMETERS['restitution']})")
-    parser.add_argument("--mu-s", type=float, default=None, metavar="X",
-                        help=f"sliding friction (default {DEFAULT_PARAMETERS['mu_s']})")
-    parser.add_argument("--mu-r", type=float, default=None, metavar="X",
-                        help=f"rolling friction (default {DEFAULT_PARAMETERS['mu_r']})")
-    parser.add_argument("--ced", type=float, default=None, metavar="X",
-                        help="cohesive energy density [J/m^3] (default 0)")
+    for name, p in PARAMETERS.items():
+        flags = [f"--{name.replace('_', '-')}"] + (["--cor"] if name == "restitution" else [])
+        default = f"default {p.default:g}" if p.kind == "base" else f"null value {p.null:g}"
+        unit = "" if p.unit == "1" else f" [{p.unit}]"
+        parser.add_argument(*flags, dest=name, type=float, default=None, metavar="X",
+                            help=f"{p.meaning}{unit} ({default})")
     parser.add_argument("--seed", type=int, default=0, help="fill seed (default 0)")
     parser.add_argument("--device", default=None,
                         help="Warp device, e.g. cpu or cuda:0 (default: Warp's default)")
@@ -480,9 +529,9 @@ def add_common_arguments(parser: argparse.ArgumentParser, presets: dict,
     return parser
 
 
-def parameters_from_args(args) -> dict:
-    return parse_parameters(restitution=args.cor, mu_s=args.mu_s, mu_r=args.mu_r,
-                            ced=args.ced)
+def parameters_from_args(args) -> ParameterSet:
+    """The parameter set of the catalogue flags given on the command line."""
+    return parse_parameters(**{name: getattr(args, name) for name in PARAMETERS})
 
 
 def emit(record: dict, as_json: bool, summary) -> None:

@@ -102,9 +102,9 @@ from pathlib import Path
 
 import numpy as np
 
-from demwarp.materials import SizeDistribution, reference_medium_distribution
-from twins import common as C
-from twins import measure as M
+from demwarp.materials import SizeDistribution, finite_number, reference_medium_distribution
+from twins import common
+from twins import measure
 from twins.common import DEFAULT_PARAMETERS, to_jsonable  # noqa: F401  (public names)
 
 __all__ = [
@@ -128,7 +128,7 @@ POUR_PACKING = 0.64  # solid fraction above that of any poured bed: the pour hol
 # ----------------------------------------------------------------------------------
 # Parameters and conditions (checked; bad values raise ValueError naming them)
 # ----------------------------------------------------------------------------------
-check_parameters = C.parse_parameters
+check_parameters = common.parse_parameters
 """A complete, checked parameter dict (:func:`twins.common.parse_parameters`)."""
 
 
@@ -139,7 +139,7 @@ def check_rpm(rpm) -> tuple:
         raise ValueError("rpm: need at least one drum speed")
     out = []
     for v in values:
-        x = C._number("rpm", v)
+        x = finite_number("rpm", v)
         if x <= 0:
             raise ValueError(f"rpm must be > 0 (the drum turns clockwise in the image), got {v!r}")
         out.append(x)
@@ -157,7 +157,7 @@ def scaled_distribution(sizes: SizeDistribution, factor: float) -> SizeDistribut
 
 
 @dataclass(frozen=True)
-class DrumPreset(C.Preset):
+class DrumPreset(common.Preset):
     """Fidelity preset of the drum: the particles and numerics of
     :class:`twins.common.Preset` (``sizes``, ``density``, ``youngs``, ``poisson``, ``dt``,
     ``rest_speed``, ``check_s``) plus the procedure timings.
@@ -213,7 +213,7 @@ PRESETS = _make_presets()
 
 def get_preset(name) -> DrumPreset:
     """The preset called ``name`` (a :class:`DrumPreset` passes through)."""
-    return C.get_preset(PRESETS, name, "drum")
+    return common.get_preset(PRESETS, name, "drum")
 
 
 # ----------------------------------------------------------------------------------
@@ -427,23 +427,23 @@ def _pour_and_cut(sets, seeds, preset: DrumPreset, device):
     b = ModelBuilder()
     for params, seed in zip(sets, seeds):
         rng = np.random.default_rng(seed)
-        sizes = C.particle_sizes(preset, params)
+        sizes = common.particle_sizes(preset, params)
         d = sizes.sample(pour_count(sizes), rng)
         x = loose_gas(d, rng)
-        b.add_world(x, 0.5 * d, material=preset.material, law=C.contact_law(params),
-                    wall_law=C.wall_law(params),
+        b.add_world(x, 0.5 * d, material=preset.material, law=common.contact_law(params),
+                    wall_law=common.wall_law(params),
                     walls=drum_walls(0.0, margin=sizes.d_max), box=_sink_box())
-    sim = Simulation(b.finalize(), dt=C.time_step_of(preset, sets[0]), device=device)
-    rest = C.settle_until_rest(sim, preset.rest_energy(), preset.fill_max_s,
+    sim = Simulation(b.finalize(), dt=common.time_step_of(preset, sets[0]), device=device)
+    rest = common.settle_until_rest(sim, preset.rest_energy(), preset.fill_max_s,
                                check_s=preset.check_s, min_time=preset.fill_min_s)
     at_rest, rest_time = rest.at_rest, rest.time_s
     beds, info = [], []
     for w, (x, r) in enumerate(_world_arrays(sim)):
         keep = x[:, 2] < z50
         # the poured surface must lie above the level everywhere (else the count is short)
-        img = M.binarise_occupancy(M.drum_occupancy_image(x[:, [0, 2]], r, DRUM_DIAMETER_M,
+        img = measure.binarise_occupancy(measure.drum_occupancy_image(x[:, [0, 2]], r, DRUM_DIAMETER_M,
                                                           px=200))
-        top = M.interface(img, crop=0.2) * DRUM_DIAMETER_M / img.shape[0]
+        top = measure.interface(img, crop=0.2) * DRUM_DIAMETER_M / img.shape[0]
         excess_ok = bool(np.nanmin(top) > z50) if np.isfinite(top).any() else False
         kept_vol = float((4.0 / 3.0 * math.pi * r[keep] ** 3).sum())
         beds.append((x[keep], r[keep]))
@@ -476,10 +476,10 @@ class _Camera:
         for k in range(self.frames):
             if k:
                 self.sim.step(self.tick)
-            occ = [M.drum_occupancy_image(x[:, [0, 2]], r, DRUM_DIAMETER_M, px=self.preset.px)
+            occ = [measure.drum_occupancy_image(x[:, [0, 2]], r, DRUM_DIAMETER_M, px=self.preset.px)
                    for x, r in _world_arrays(self.sim)]
             acc = occ if acc is None else [a + o for a, o in zip(acc, occ)]
-        return [M.binarise_occupancy(a / self.frames) for a in acc]
+        return [measure.binarise_occupancy(a / self.frames) for a in acc]
 
     @property
     def exposure_steps(self) -> int:
@@ -491,9 +491,9 @@ def _frame_angles(sim, px: int) -> tuple:
     and the bed's centre-of-mass angle :func:`bed_angle_deg`."""
     surf, bed = [], []
     for x, r in _world_arrays(sim):
-        img = M.binarise_occupancy(M.drum_occupancy_image(x[:, [0, 2]], r, DRUM_DIAMETER_M,
+        img = measure.binarise_occupancy(measure.drum_occupancy_image(x[:, [0, 2]], r, DRUM_DIAMETER_M,
                                                           px=px))
-        surf.append(M.dynamic_angle(M.interface(img, crop=CROP), chord=CHORD,
+        surf.append(measure.dynamic_angle(measure.interface(img, crop=CROP), chord=CHORD,
                                     rotation=ROTATION, method="fit"))
         bed.append(bed_angle_deg(x, r))
     return surf, bed
@@ -560,7 +560,7 @@ def _record(sim, cam: _Camera, preset: DrumPreset):
 
 
 def _result(rpm, images, times, centroid, steady, steady_at, hist_w, t_spin):
-    m = M.measure_drum(images, diameter_m=DRUM_DIAMETER_M, crop=CROP, chord=CHORD,
+    m = measure.measure_drum(images, diameter_m=DRUM_DIAMETER_M, crop=CROP, chord=CHORD,
                        rotation=ROTATION)
     return {
         "rpm": float(rpm),
@@ -610,10 +610,10 @@ def run_drum_batch(parameter_sets, rpm=DEFAULT_RPM, preset="tiny", seeds=0, *, d
     if isinstance(parameter_sets, Mapping):
         raise ValueError("parameter_sets must be a sequence of parameter mappings "
                          "(use run_drum for a single set)")
-    sets = C.parameter_sets(parameter_sets)
+    sets = common.parameter_sets(parameter_sets)
     speeds = check_rpm(rpm)
-    seed_values = C.seed_list(seeds, len(sets))
-    grouped = C.split_by_time_step(run_drum_batch, p, sets, seed_values, rpm=speeds,
+    seed_values = common.seed_list(seeds, len(sets))
+    grouped = common.split_by_time_step(run_drum_batch, p, sets, seed_values, rpm=speeds,
                                    device=device, progress=progress)
     if grouped is not None:
         return grouped
@@ -628,11 +628,11 @@ def run_drum_batch(parameter_sets, rpm=DEFAULT_RPM, preset="tiny", seeds=0, *, d
     for params, (x, r) in zip(sets, beds):
         x = tilt_bed(x, p.pretilt_deg)
         for v in speeds:
-            b.add_world(x, r, material=p.material, law=C.contact_law(params),
-                        wall_law=C.wall_law(params),
+            b.add_world(x, r, material=p.material, law=common.contact_law(params),
+                        wall_law=common.wall_law(params),
                         walls=drum_walls(v, margin=2.0 * float(r.max())), box=_sink_box(),
                         wall_overlap=0.25)  # a settled, loaded bed: its overlaps are real
-    sim = Simulation(b.finalize(), dt=C.time_step_of(p, sets[0]), device=device)
+    sim = Simulation(b.finalize(), dt=common.time_step_of(p, sets[0]), device=device)
     cam = _Camera(sim, p)
     steady, steady_at, hist = _spin_up(sim, p)
     t_spin = sim.time
@@ -658,7 +658,7 @@ def run_drum_batch(parameter_sets, rpm=DEFAULT_RPM, preset="tiny", seeds=0, *, d
             res["lost_particles"] = lost[w]
             results.append(res)
         status = "ok" if all(r["steady"] for r in results) else "unsteady"
-        records.append(C.make_record(
+        records.append(common.make_record(
             "drum", p, params, seed_values[s_idx], simulated_s=t_fill + t_spin + t_rec,
             wall_s=wall_s, device=dev, n_particles=fill_info[s_idx]["n_particles"],
             status=status, base=base, units=MEASURE_UNITS,
@@ -676,7 +676,7 @@ def run_drum(parameters=None, rpm=DEFAULT_RPM, preset="tiny", seed=0, *, device=
     """GranuDrum record of one parameter set at every speed in ``rpm`` (one simulation,
     one world per rpm). ``parameters``: a mapping; keyword overrides (``restitution=``,
     ``mu_s=``, ``mu_r=``, ``ced=``) win. See :func:`run_drum_batch` for the record."""
-    params = C.parse_parameters(parameters, **overrides)
+    params = common.parse_parameters(parameters, **overrides)
     return run_drum_batch([params], rpm, preset, seed, device=device, progress=progress)[0]
 
 
@@ -774,7 +774,7 @@ def build_parser() -> argparse.ArgumentParser:
         prog="demwarp twin drum",
         description="GranuDrum digital twin: dynamic angle of repose, cohesive index and "
                     "cubic fit of the free surface at each drum speed")
-    C.add_common_arguments(
+    common.add_common_arguments(
         ap, PRESETS, default="paper",
         preset_help="fidelity preset (default %(default)s; tiny runs on a CPU)",
         out_help="write the images with the interface, chord and cubic (PNG) to DIR")
@@ -784,7 +784,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _from_args(args) -> dict:
-    params = C.parameters_from_args(args)
+    params = common.parameters_from_args(args)
     record = run_drum(params, args.rpm, args.preset, args.seed, device=args.device)
     if args.out:
         write_outputs(record, args.out)
@@ -812,4 +812,43 @@ def summary(record: dict) -> str:
 def cli(argv) -> int:
     """``demwarp twin drum [options]``: run the twin, print a summary or one JSON object,
     optionally write figures. Bad input: a message on stderr and exit code 2."""
-    return C.run_cli(argv, build_parser, _from_args, summary)
+    return common.run_cli(argv, build_parser, _from_args, summary)
+
+
+# ----------------------------------------------------------------------------------
+# The twin protocol
+# ----------------------------------------------------------------------------------
+MEASURES = ("dynamic_angle_deg", "cohesive_index", "cohesive_index_mm", "cubic_a",
+            "cubic_b", "cubic_c", "cubic_d", "cubic_rmse_px", "spinup_s")
+"""The per-speed measures a study dataset keeps."""
+
+
+def run_batch(parameter_sets, *, conditions=None, preset="tiny", seeds=0, device=None,
+              progress=None) -> list[dict]:
+    """The protocol's batch: :func:`run_drum_batch` at ``conditions["rpm"]`` (None: the
+    default speeds)."""
+    rpm = None if conditions is None else conditions.get("rpm")
+    return run_drum_batch(parameter_sets, DEFAULT_RPM if rpm is None else rpm, preset, seeds,
+                          device=device, progress=progress)
+
+
+def flatten(rec: dict) -> dict:
+    """The per-speed measures along ``rpm``, and whether each speed reached a steady
+    state."""
+    res = rec.get("results") or []
+    out = {k: ([r.get(k) for r in res], common.record_units(rec, f"results.{k}"), "rpm")
+           for k in MEASURES}
+    out["steady"] = ([float(bool(r.get("steady"))) for r in res], "1", "rpm")
+    return out
+
+
+def values(rec: dict, name: str) -> list:
+    """Measure ``name`` at each speed."""
+    return [r.get(name) for r in rec["results"]]
+
+
+TWIN = common.Twin(
+    name="drum", instrument="GranuDrum", presets=PRESETS,
+    condition=common.Condition("rpm", "rpm", "drum speed"),
+    measures={"dynamic_angle_deg": "deg", "cohesive_index": "px800"},
+    run_batch=run_batch, flatten=flatten, values=values, cli=cli)

@@ -81,7 +81,7 @@ from demwarp.materials import reference_medium_distribution
 from demwarp.model import ModelBuilder, Wall
 from demwarp.simulation import Simulation
 
-from . import common as C
+from . import common
 from . import measure
 
 TUBE_DIAMETER = 0.0475
@@ -95,7 +95,7 @@ MAX_SOLID_FRACTION = 0.74  # a flowing density above this times the particle den
 
 
 @dataclass(frozen=True)
-class FlowPreset(C.Preset):
+class FlowPreset(common.Preset):
     """GranuFlow preset: particles and numerics (:class:`twins.common.Preset`) plus
     ``orifices_mm`` (the orifice diameters run), ``fill_level`` [m] (nominal),
     ``fill_time_limit`` [s], ``opening`` ("slide" or "instant"), ``slide_speed`` [m/s],
@@ -129,7 +129,7 @@ PRESETS = {
         "2.5 mm spheres (2.25-2.75 mm, 5 classes), dt 2.5e-5 s, orifices 5, 15, 18, 22 mm "
         "(2 to 9 diameters), 50 mm nominal fill (about 6,500 spheres per orifice), "
         "instant opening, record up to 1.2 s, 0.3 s window: a laptop CPU in minutes",
-        C.narrow_distribution(2.5e-3), dt=2.5e-5, orifices_mm=(5.0, 15.0, 18.0, 22.0),
+        common.narrow_distribution(2.5e-3), dt=2.5e-5, orifices_mm=(5.0, 15.0, 18.0, 22.0),
         fill_level=0.050, fill_time_limit=1.5, opening="instant", record_s=1.2,
         window_s=0.3, rest_speed=0.007),
     "tiny": FlowPreset(
@@ -139,19 +139,19 @@ PRESETS = {
         "diameters), 25 mm nominal fill (about 1,850 spheres per orifice), rest below "
         "10 mm/s, instant opening, record up to 0.4 s at 200 Hz, 0.2 s window: about a "
         "minute on one CPU core, for tests and quick looks",
-        C.narrow_distribution(3.0e-3), dt=4.0e-5, orifices_mm=(6.0, 18.0, 21.0, 24.0),
+        common.narrow_distribution(3.0e-3), dt=4.0e-5, orifices_mm=(6.0, 18.0, 21.0, 24.0),
         fill_level=0.025, fill_time_limit=1.0, opening="instant", record_s=0.4,
         window_s=0.2, sample_hz=200.0, rest_speed=0.010),
 }
 
 
 def get_preset(name) -> FlowPreset:
-    return C.get_preset(PRESETS, name, "flow")
+    return common.get_preset(PRESETS, name, "flow")
 
 
 def flow_count(preset: FlowPreset, sizes=None) -> int:
     """Spheres poured per orifice world: the nominal fill level at solid fraction 0.60."""
-    return C.fill_count(preset.fill_level, math.pi * TUBE_RADIUS**2,
+    return common.fill_count(preset.fill_level, math.pi * TUBE_RADIUS**2,
                         preset.sizes if sizes is None else sizes)
 
 
@@ -205,12 +205,12 @@ def build_flow_model(parameter_sets, preset: FlowPreset, seeds, orifices_mm):
     gap = 0.5 * preset.sizes.d_max  # bore top this far under the plate's top face
     slide = preset.opening == "slide"
     for params, seed in zip(parameter_sets, seeds):
-        sizes = C.particle_sizes(preset, params)
-        x, r = C.tube_fill(flow_count(preset, sizes), sizes, np.random.default_rng(seed),
+        sizes = common.particle_sizes(preset, params)
+        x, r = common.tube_fill(flow_count(preset, sizes), sizes, np.random.default_rng(seed),
                            tube_radius=TUBE_RADIUS)
         d_max = 2.0 * float(r.max())
         length = max(TUBE_HEIGHT, float((x[:, 2] + r).max()) + 2.0 * d_max)
-        law, wlaw = C.contact_law(params), C.wall_law(params)
+        law, wlaw = common.contact_law(params), common.wall_law(params)
         mass = float((preset.density * 4.0 / 3.0 * math.pi * r**3).sum())
         for D in orifices_mm:
             hole = 0.5 * D * 1e-3
@@ -238,19 +238,16 @@ def _cumulative(times, masses, t_grid) -> np.ndarray:
 
 
 def run_flow_batch(parameter_sets, preset="tiny", seeds=0, *, orifices=None, device=None,
-                   progress=None, orifice_mm=None) -> list[dict]:
+                   progress=None) -> list[dict]:
     """Run the GranuFlow twin for each parameter set over the orifices (``orifices`` in
-    mm, default the preset's; ``orifice_mm`` is the same, the study runner's name):
+    mm, default the preset's):
     parameter sets x orifices as worlds of ONE simulation.  ``seeds``: one seed for all
     sets or one per set.  Returns one record per parameter set (see the module
     docstring); ``wall_s`` is the wall time of the whole batch (``batch_size`` worlds)."""
-    if orifices is not None and orifice_mm is not None:
-        raise ValueError("give the orifices once (orifices or orifice_mm)")
-    orifices = orifice_mm if orifices is None else orifices
     preset = get_preset(preset)
-    sets = C.parameter_sets(parameter_sets)
-    seeds = C.seed_list(seeds, len(sets))
-    grouped = C.split_by_time_step(run_flow_batch, preset, sets, seeds,
+    sets = common.parameter_sets(parameter_sets)
+    seeds = common.seed_list(seeds, len(sets))
+    grouped = common.split_by_time_step(run_flow_batch, preset, sets, seeds,
                                    period=1.0 / preset.sample_hz, orifices=orifices,
                                    device=device, progress=progress)
     if grouped is not None:
@@ -261,7 +258,7 @@ def run_flow_batch(parameter_sets, preset="tiny", seeds=0, *, orifices=None, dev
     no = orif.size
     t0 = time.perf_counter()
     model, fill_mass = build_flow_model(sets, preset, seeds, orif)
-    sim = Simulation(model, dt=C.time_step_of(preset, sets[0], 1.0 / preset.sample_hz),
+    sim = Simulation(model, dt=common.time_step_of(preset, sets[0], 1.0 / preset.sample_hz),
                      device=device)
     sample = _commensurate(preset, sim.dt)
     nw = model.n_worlds
@@ -271,7 +268,7 @@ def run_flow_batch(parameter_sets, preset="tiny", seeds=0, *, orifices=None, dev
     def surfaces():
         x_all, act_all = sim.positions(), sim.active()
         keep = act_all & (x_all[:, 2] > 0)
-        h = C.surface_height(x_all[keep], model.radius[keep], tube_radius=TUBE_RADIUS,
+        h = common.surface_height(x_all[keep], model.radius[keep], tube_radius=TUBE_RADIUS,
                              cell=cell, groups=model.world[keep], n_groups=nw)
         return h, np.bincount(model.world[act_all], minlength=nw)
 
@@ -322,7 +319,7 @@ def run_flow_batch(parameter_sets, preset="tiny", seeds=0, *, orifices=None, dev
                 phase[w] = DONE  # record over, or nothing discharged for a window
                 end_step[w] = step
         if n % k_check == 0 and np.any(phase == FILL):
-            ke = C.kinetic_energy_per_particle(sim)
+            ke = common.kinetic_energy_per_particle(sim)
             for w in np.flatnonzero(phase == FILL):
                 rest = bool(ke[w] < thr) and step >= fill_min
                 if not (rest or step >= fill_max):
@@ -400,7 +397,7 @@ def run_flow_batch(parameter_sets, preset="tiny", seeds=0, *, orifices=None, dev
         rf_arr = np.array(rho_f)
         fl_f = fl & np.isfinite(rf_arr)
         clf = measure.beverloo_classic(Dm, W, np.where(fl_f, rf_arr, 1.0), d_mean, fl_f)
-        rec = C.make_record(
+        rec = common.make_record(
             "flow", preset, params, seed, simulated_s=float(end_step[list(ws)].max() * sim.dt),
             wall_s=wall_s, dt_s=float(sim.dt),
             device=sim.device, n_particles=int(model.world_start[i * no + 1] - model.world_start[i * no]),
@@ -450,7 +447,7 @@ def run_flow(parameters=None, preset="tiny", seed=0, *, orifices=None, device=No
              progress=None) -> dict:
     """Run the GranuFlow twin for one parameter set (its orifices as worlds of one
     simulation); returns its record."""
-    return run_flow_batch([C.parse_parameters(parameters)], preset, [seed], orifices=orifices,
+    return run_flow_batch([common.parse_parameters(parameters)], preset, [seed], orifices=orifices,
                           device=device, progress=progress)[0]
 
 
@@ -464,7 +461,7 @@ def write_outputs(record: dict, directory) -> list:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    d = C.out_dir(directory)
+    d = common.out_dir(directory)
     paths = []
     fig, ax = plt.subplots(figsize=(6.5, 4.2), dpi=100)
     for D, t, m, fl, win in zip(record["orifice_mm"], record["mass_time"]["time_s"],
@@ -519,14 +516,14 @@ def _finish_figure(fig, ax, path, xlabel: str, ylabel: str, title: str):
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="demwarp twin flow",
                                 description="GranuFlow digital twin (flow through an orifice)")
-    C.add_common_arguments(p, PRESETS, default="paper")
+    common.add_common_arguments(p, PRESETS, default="paper")
     p.add_argument("--orifice", type=float, nargs="+", default=None, metavar="D",
                    help="orifice diameters [mm] (default: the preset's)")
     return p
 
 
 def _from_args(args) -> dict:
-    params = C.parameters_from_args(args)
+    params = common.parameters_from_args(args)
     rec = run_flow(params, args.preset, args.seed, orifices=args.orifice, device=args.device)
     if args.out:
         rec["files"] = [str(p) for p in write_outputs(rec, args.out)]
@@ -562,4 +559,48 @@ def summary(rec: dict) -> str:
 def cli(argv) -> int:
     """``demwarp twin flow [--preset P] [--cor E] [--mu-s X] [--mu-r X] [--ced X]
     [--seed N] [--device D] [--json] [--out DIR] [--orifice D ...]``."""
-    return C.run_cli(argv, build_parser, _from_args, summary)
+    return common.run_cli(argv, build_parser, _from_args, summary)
+
+
+# ----------------------------------------------------------------------------------
+# The twin protocol
+# ----------------------------------------------------------------------------------
+PER_ORIFICE = ("mass_flow_g_s", "flowing", "clogged", "discharged_g", "v_top_mm_s",
+               "flowing_density_kg_m3")
+SCALARS = ("bulk_density_kg_m3", "flowing_density_mean_kg_m3", "beverloo_C",
+           "beverloo_C_err", "beverloo_Dmin_mm", "beverloo_Dmin_err_mm", "beverloo_c",
+           "beverloo_k", "beverloo_c_flowing", "beverloo_k_flowing", "beverloo_n_flowing",
+           "fill_mass_g")
+
+
+def run_batch(parameter_sets, *, conditions=None, preset="tiny", seeds=0, device=None,
+              progress=None) -> list[dict]:
+    """The protocol's batch: :func:`run_flow_batch` over ``conditions["orifice_mm"]``
+    (None: the preset's orifices)."""
+    orifices = None if conditions is None else conditions.get("orifice_mm")
+    return run_flow_batch(parameter_sets, preset, seeds, orifices=orifices, device=device,
+                          progress=progress)
+
+
+def flatten(rec: dict) -> dict:
+    """Per-orifice lists along ``orifice_mm`` (flags as 0/1) and the per-sample
+    Beverloo fits (NaN where fewer than three orifices flow)."""
+    out = {k: ([float(v) if v is not None else None for v in rec[k]],
+               common.record_units(rec, k), "orifice_mm") for k in PER_ORIFICE if k in rec}
+    for k in ("flowing", "clogged"):
+        if k in out:
+            out[k] = (out[k][0], "1", "orifice_mm")
+    out.update({k: (rec.get(k), common.record_units(rec, k), None) for k in SCALARS if k in rec})
+    return out
+
+
+def values(rec: dict, name: str) -> list:
+    """Measure ``name`` at each orifice."""
+    return list(rec[name])
+
+
+TWIN = common.Twin(
+    name="flow", instrument="GranuFlow", presets=PRESETS,
+    condition=common.Condition("orifice_mm", "mm", "orifice diameter"),
+    measures={"mass_flow_g_s": "g s-1"},
+    run_batch=run_batch, flatten=flatten, values=values, cli=cli)

@@ -58,11 +58,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from demwarp.materials import reference_medium_distribution
+from demwarp.materials import finite_number, reference_medium_distribution
 from demwarp.model import ModelBuilder, Wall
 from demwarp.simulation import Simulation
 
-from . import common as C
+from . import common
 from . import measure
 
 TUBE_RADIUS = 0.020
@@ -72,7 +72,7 @@ TUBE, SUPPORT = 1, 0  # wall slots
 
 
 @dataclass(frozen=True)
-class HeapPreset(C.Preset):
+class HeapPreset(common.Preset):
     """GranuHeap preset: particles and numerics (:class:`twins.common.Preset`) plus
     ``fill_level`` [m] (nominal), ``lift_speed`` [m/s], ``fill_time_limit`` [s] (pour and
     settle), ``time_limit`` [s] (lift and final settle, after which the run is a timeout),
@@ -98,7 +98,7 @@ PRESETS = {
         "small",
         "2 mm spheres (1.8-2.2 mm, 5 classes; about 3,600 of them), dt 2.5e-5 s, lift "
         "10 mm/s, rest below 7 mm/s, time limits 2 s / 6 s: a laptop CPU in minutes",
-        C.narrow_distribution(2.0e-3), dt=2.5e-5, lift_speed=0.010, fill_time_limit=2.0,
+        common.narrow_distribution(2.0e-3), dt=2.5e-5, lift_speed=0.010, fill_time_limit=2.0,
         time_limit=6.0, rest_speed=0.007),
     "tiny": HeapPreset(
         "tiny",
@@ -106,7 +106,7 @@ PRESETS = {
         "dt 4e-5 s (0.38 Rayleigh times of the smallest sphere, the paper's ratio), "
         "lift 25 mm/s, rest below 10 mm/s, time limits 1 s / 3 s, silhouettes "
         "at 10 px/mm: under a minute on one CPU core, for tests and quick looks",
-        C.narrow_distribution(3.0e-3), dt=4.0e-5, fill_level=0.015, lift_speed=0.025,
+        common.narrow_distribution(3.0e-3), dt=4.0e-5, fill_level=0.015, lift_speed=0.025,
         fill_time_limit=1.0, time_limit=3.0, rest_speed=0.010, px_per_m=10000.0),
     "micro": HeapPreset(
         "micro",
@@ -116,24 +116,24 @@ PRESETS = {
         "12 mm/s, time limits 0.8 s / 2 s, silhouettes at 8 px/mm: a heap a few spheres "
         "high, for the main job's pipeline demonstration (hundreds of samples in minutes "
         "on a laptop CPU); its angles are trends only",
-        C.narrow_distribution(4.0e-3), dt=4.5e-5, fill_level=0.012, lift_speed=0.040,
+        common.narrow_distribution(4.0e-3), dt=4.5e-5, fill_level=0.012, lift_speed=0.040,
         fill_time_limit=0.8, time_limit=2.0, rest_speed=0.012, px_per_m=8000.0),
 }
 
 
 def get_preset(name) -> HeapPreset:
-    return C.get_preset(PRESETS, name, "heap")
+    return common.get_preset(PRESETS, name, "heap")
 
 
 def heap_count(preset: HeapPreset, sizes=None) -> int:
     """Spheres poured: the nominal fill level at solid fraction 0.60 (of the preset's
     size distribution, or ``sizes``)."""
-    return C.fill_count(preset.fill_level, math.pi * TUBE_RADIUS**2,
+    return common.fill_count(preset.fill_level, math.pi * TUBE_RADIUS**2,
                         preset.sizes if sizes is None else sizes)
 
 
 def _lift_speed(preset: HeapPreset, lift_speed) -> float:
-    v = preset.lift_speed if lift_speed is None else C._number("lift_speed", lift_speed)
+    v = preset.lift_speed if lift_speed is None else finite_number("lift_speed", lift_speed)
     if not v > 0:
         raise ValueError(f"lift_speed must be > 0 m/s, got {lift_speed!r}")
     return v
@@ -145,8 +145,8 @@ def build_heap_model(parameter_sets, preset: HeapPreset, seeds):
     b = ModelBuilder()
     masses = []
     for params, seed in zip(parameter_sets, seeds):
-        sizes = C.particle_sizes(preset, params)
-        x, r = C.tube_fill(heap_count(preset, sizes), sizes, np.random.default_rng(seed),
+        sizes = common.particle_sizes(preset, params)
+        x, r = common.tube_fill(heap_count(preset, sizes), sizes, np.random.default_rng(seed),
                            tube_radius=TUBE_RADIUS)
         d_max = 2.0 * float(r.max())
         top = float((x[:, 2] + r).max())
@@ -154,8 +154,8 @@ def build_heap_model(parameter_sets, preset: HeapPreset, seeds):
         walls = [Wall.disc([0, 0, 0], [0, 0, 1], SUPPORT_RADIUS, name="support"),
                  Wall.cylinder([0, 0, 0], [0, 0, 1], TUBE_RADIUS, length, name="tube")]
         half = TUBE_RADIUS + 0.04
-        b.add_world(x, r, material=preset.material, law=C.contact_law(params),
-                    wall_law=C.wall_law(params), walls=walls,
+        b.add_world(x, r, material=preset.material, law=common.contact_law(params),
+                    wall_law=common.wall_law(params), walls=walls,
                     box=([-half, -half, -2.0 * d_max], [half, half, length + 0.05]),
                     label=f"heap seed {seed}")
         masses.append(float((preset.density * 4.0 / 3.0 * math.pi * r**3).sum()))
@@ -179,9 +179,9 @@ def run_heap_batch(parameter_sets, preset="tiny", seeds=0, *, device=None,
     ``final`` holds the measured particles (positions, radii; not JSON-printed by the CLI).
     """
     preset = get_preset(preset)
-    sets = C.parameter_sets(parameter_sets)
-    seeds = C.seed_list(seeds, len(sets))
-    grouped = C.split_by_time_step(run_heap_batch, preset, sets, seeds, device=device,
+    sets = common.parameter_sets(parameter_sets)
+    seeds = common.seed_list(seeds, len(sets))
+    grouped = common.split_by_time_step(run_heap_batch, preset, sets, seeds, device=device,
                                    lift_speed=lift_speed, fill_level=fill_level,
                                    progress=progress)
     if grouped is not None:
@@ -190,7 +190,7 @@ def run_heap_batch(parameter_sets, preset="tiny", seeds=0, *, device=None,
     if lift_speed is not None:
         changes["lift_speed"] = _lift_speed(preset, lift_speed)
     if fill_level is not None:
-        lvl = C._number("fill_level", fill_level)
+        lvl = finite_number("fill_level", fill_level)
         if not lvl > 0:
             raise ValueError(f"fill_level must be > 0 m, got {fill_level!r}")
         changes["fill_level"] = lvl
@@ -198,7 +198,7 @@ def run_heap_batch(parameter_sets, preset="tiny", seeds=0, *, device=None,
         preset = preset.with_(**changes)
     t0 = time.perf_counter()
     model, fill_mass = build_heap_model(sets, preset, seeds)
-    sim = Simulation(model, dt=C.time_step_of(preset, sets[0]), device=device)
+    sim = Simulation(model, dt=common.time_step_of(preset, sets[0]), device=device)
     nw = model.n_worlds
     thr = preset.rest_energy()
     say = progress or (lambda msg: None)
@@ -230,7 +230,7 @@ def run_heap_batch(parameter_sets, preset="tiny", seeds=0, *, device=None,
         step = sim.steps
         x_all = sim.positions()
         act_all = sim.active()
-        ke = C.kinetic_energy_per_particle(sim)
+        ke = common.kinetic_energy_per_particle(sim)
         for w in range(nw):
             sl = model.world_slice(w)
             act = act_all[sl]
@@ -239,7 +239,7 @@ def run_heap_batch(parameter_sets, preset="tiny", seeds=0, *, device=None,
                 if rest or step >= fill_max:
                     fill_rest[w] = rest
                     t_fill[w] = sim.time if rest else np.nan
-                    level[w] = C.surface_height(x_all[sl][act], model.radius[sl][act],
+                    level[w] = common.surface_height(x_all[sl][act], model.radius[sl][act],
                                                 tube_radius=TUBE_RADIUS, cell=cell)
                     sim.set_wall(TUBE, world=w, velocity=[0.0, 0.0, v])
                     phase[w] = LIFT
@@ -295,7 +295,7 @@ def run_heap_batch(parameter_sets, preset="tiny", seeds=0, *, device=None,
                             heap_mass_g=float(m[on].sum()) * 1e3)
             fin = {"positions": x, "radii": r, "areas_m2": res["areas_m2"],
                    "view_angles_rad": res["view_angles_rad"], "px_per_m": preset.px_per_m}
-        rec = C.make_record(
+        rec = common.make_record(
             "heap", preset, sets[w], seeds[w], simulated_s=t_end[w], wall_s=wall_s,
             device=sim.device, n_particles=int(model.world_start[w + 1] - model.world_start[w]),
             status=status, base=base, dt_s=float(sim.dt),
@@ -320,7 +320,7 @@ def run_heap_batch(parameter_sets, preset="tiny", seeds=0, *, device=None,
 def run_heap(parameters=None, preset="tiny", seed=0, *, device=None, lift_speed=None,
              fill_level=None, progress=None) -> dict:
     """Run the GranuHeap twin for one parameter set; returns its record."""
-    return run_heap_batch([C.parse_parameters(parameters)], preset, [seed], device=device,
+    return run_heap_batch([common.parse_parameters(parameters)], preset, [seed], device=device,
                           lift_speed=lift_speed, fill_level=fill_level,
                           progress=progress)[0]
 
@@ -346,7 +346,7 @@ def write_outputs(record: dict, directory) -> list:
 
     from demwarp import io
 
-    d = C.out_dir(directory)
+    d = common.out_dir(directory)
     fin = record.get("final")
     if fin is None:
         return []
@@ -386,7 +386,7 @@ def write_outputs(record: dict, directory) -> list:
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="demwarp twin heap",
                                 description="GranuHeap digital twin (static angle of repose)")
-    C.add_common_arguments(p, PRESETS, default="paper")
+    common.add_common_arguments(p, PRESETS, default="paper")
     p.add_argument("--lift-speed", type=float, default=None, metavar="MM_S",
                    help="tube lift speed [mm/s] (default: the preset's)")
     p.add_argument("--fill-level", type=float, default=None, metavar="MM",
@@ -395,7 +395,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _from_args(args) -> dict:
-    params = C.parameters_from_args(args)
+    params = common.parameters_from_args(args)
     rec = run_heap(params, args.preset, args.seed, device=args.device,
                    lift_speed=None if args.lift_speed is None else args.lift_speed * 1e-3,
                    fill_level=None if args.fill_level is None else args.fill_level * 1e-3)
@@ -427,4 +427,63 @@ def summary(rec: dict) -> str:
 def cli(argv) -> int:
     """``demwarp twin heap [--preset P] [--cor E] [--mu-s X] [--mu-r X] [--ced X]
     [--seed N] [--device D] [--json] [--out DIR] [--lift-speed MM_S] [--fill-level MM]``."""
-    return C.run_cli(argv, build_parser, _from_args, summary)
+    return common.run_cli(argv, build_parser, _from_args, summary)
+
+
+# ----------------------------------------------------------------------------------
+# The twin protocol
+# ----------------------------------------------------------------------------------
+MEASURES = ("angle_of_repose_deg", "angle_of_repose_std_deg", "heap_height_mm",
+            "heap_mass_g", "runoff_mass_g", "fill_mass_g", "fill_level_mm",
+            "bulk_density_kg_m3")
+"""The record's scalar measures a study dataset keeps."""
+
+
+def run_batch(parameter_sets, *, conditions=None, preset="tiny", seeds=0, device=None,
+              progress=None) -> list[dict]:
+    """The protocol's batch: :func:`run_heap_batch` at each lift speed of
+    ``conditions["lift_mm_s"]`` [mm/s] (None in the list: the preset's), one batch per
+    speed.  Without conditions the records are :func:`run_heap_batch`'s; with them each
+    record is the first speed's, with ``lift_mm_s`` and ``results`` (the record at each
+    speed) added, and its status the first one that is not "ok"."""
+    speeds = None if conditions is None else conditions.get("lift_mm_s")
+    if speeds is None:
+        return run_heap_batch(parameter_sets, preset, seeds, device=device, progress=progress)
+    speeds = list(speeds)
+    by_speed = [run_heap_batch(parameter_sets, preset, seeds, device=device, progress=progress,
+                               lift_speed=None if v is None else v * 1e-3) for v in speeds]
+    out = []
+    for i, first in enumerate(by_speed[0]):
+        rec = dict(first)
+        rec["lift_mm_s"] = [None if v is None else float(v) for v in speeds]
+        rec["results"] = [b[i] for b in by_speed]
+        rec["status"] = next((r["status"] for r in rec["results"] if r["status"] != "ok"), "ok")
+        out.append(rec)
+    return out
+
+
+def flatten(rec: dict) -> dict:
+    """The record's measures for a dataset: scalars, the angle of each view along
+    ``view``; with several lift speeds, each measure along ``lift_mm_s``."""
+    if "results" in rec:
+        return {k: ([r.get(k) for r in rec["results"]], common.record_units(rec, k), "lift_mm_s")
+                for k in MEASURES}
+    out = {k: (rec.get(k), common.record_units(rec, k), None) for k in MEASURES if k in rec}
+    if "angle_of_repose_views_deg" in rec:
+        out["angle_of_repose_views_deg"] = (rec["angle_of_repose_views_deg"], "deg", "view")
+    return out
+
+
+def values(rec: dict, name: str) -> list:
+    """Measure ``name`` at each lift speed (one value without conditions)."""
+    if "results" in rec:
+        return [r.get(name) for r in rec["results"]]
+    return [rec.get(name)]
+
+
+TWIN = common.Twin(
+    name="heap", instrument="GranuHeap", presets=PRESETS,
+    condition=common.Condition("lift_mm_s", "mm s-1", "tube lift speed", optional=True),
+    measures={"angle_of_repose_deg": "deg", "heap_height_mm": "mm", "heap_mass_g": "g",
+              "bulk_density_kg_m3": "kg m-3"},
+    run_batch=run_batch, flatten=flatten, values=values, cli=cli)

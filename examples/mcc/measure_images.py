@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from twins import measure as M
+from twins import measure
 
 IMAGES = {  # file -> (series, rpm); series named after the repository they come from
     "granudrum_mcc_10rpm_avg.jpg": ("coexsist", 10),
@@ -42,8 +42,8 @@ DENSITY = 1580.0
 
 
 def angle_with_variants(path: Path) -> tuple[float, float]:
-    img = M.load_drum_image(path)
-    best = M.measure_drum(img)["dynamic_angle_deg"]
+    img = measure.load_drum_image(path)
+    best = measure.measure_drum(img)["dynamic_angle_deg"]
     from PIL import Image
 
     with Image.open(path) as im:
@@ -51,15 +51,15 @@ def angle_with_variants(path: Path) -> tuple[float, float]:
     h, w = grey.shape
     yy, xx = np.mgrid[0:h, 0:w]
     inside = np.hypot(yy + 0.5 - h / 2, xx + 0.5 - w / 2) <= min(h, w) / 2
-    t0 = M.otsu_threshold(grey[inside])
+    t0 = measure.otsu_threshold(grey[inside])
     variants = []
     for dt in (-15.0, 15.0):
-        variants.append(M.measure_drum(M.load_drum_image(path, threshold=t0 + dt))
+        variants.append(measure.measure_drum(measure.load_drum_image(path, threshold=t0 + dt))
                         ["dynamic_angle_deg"])
     for chord in (1 / 6, 1 / 4):
-        variants.append(M.measure_drum(img, chord=chord)["dynamic_angle_deg"])
+        variants.append(measure.measure_drum(img, chord=chord)["dynamic_angle_deg"])
     for crop in (0.05, 0.15):
-        variants.append(M.measure_drum(img, crop=crop)["dynamic_angle_deg"])
+        variants.append(measure.measure_drum(img, crop=crop)["dynamic_angle_deg"])
     spread = math.sqrt(float(np.mean((np.array(variants) - best) ** 2)))
     return float(best), max(spread, 0.5)
 

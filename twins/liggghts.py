@@ -6,7 +6,7 @@ initial states, and it provides analysis helpers (bed height, coordination
 number) that work on plain numpy arrays from any code, so that LIGGGHTS and
 demwarp results are reduced in exactly the same way.
 
-It does not import any other demwarp module.  Everything is SI.
+It imports nothing of demwarp: the decks are written from plain numbers.  Everything is SI.
 
 Contact model used in every deck (see ``/work/shared/spec/physics.md``)::
 

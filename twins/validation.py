@@ -33,10 +33,10 @@ import math
 
 import numpy as np
 
-from .materials import (ContactLaw, Material, effective_youngs, hertz_contact_time,
+from demwarp.materials import (ContactLaw, Material, effective_youngs, hertz_contact_time,
                         hertz_max_overlap)
-from .model import ModelBuilder, Wall
-from .simulation import Simulation
+from demwarp.model import ModelBuilder, Wall
+from demwarp.simulation import Simulation
 
 MAT = Material(5.0e6, 0.3, 1000.0)
 D = 1.1e-3
@@ -56,7 +56,7 @@ def _case(case, inputs, measured, expected, tolerance, source, absolute=False):
 def pair_impact(restitution: float, speed: float, dt: float, *, ced: float = 0.0,
                 precision: str | None = None, device: str | None = None) -> dict:
     """Two equal spheres (d 1.1 mm) head-on at relative ``speed``, starting with a
-    surface gap of 2 speed dt (as the LIGGGHTS deck of :mod:`demwarp.liggghts`): time
+    surface gap of 2 speed dt (as the LIGGGHTS deck of :mod:`twins.liggghts`): time
     series of overlap and normal force on sphere 1, contact time, maximum overlap,
     rebound e."""
     b = ModelBuilder(gravity=(0, 0, 0))
