@@ -57,9 +57,7 @@ def run_twin(twin: str, preset: str, n: int, device: str):
 
 
 def _preset_dt(twin, preset):
-    import importlib
-
-    return importlib.import_module(f"twins.{twin}").get_preset(preset).dt
+    return TWINS[twin].get_preset(preset).dt
 
 
 def main(argv=None):
@@ -70,14 +68,15 @@ def main(argv=None):
     p.add_argument("--twins", default="heap,flow,drum")
     p.add_argument("--json", action="store_true")
     a = p.parse_args(argv)
-    import importlib
-
     import warp as wp
 
-    for twin in a.twins.split(","):
-        importlib.import_module(f"twins.{twin}")
+    from demwarp import contact, kernels
+
     t0 = time.perf_counter()
-    wp.force_load(device=a.device)  # compile every kernel first: the timings exclude it
+    # the base model's force kernel (built per choice of sub-models), then every kernel
+    # compiled first: the timings exclude it
+    kernels.contact_kernel("float32", contact.base_model())
+    wp.force_load(device=a.device)
     print(f"kernels loaded (compiled or from the cache) in {time.perf_counter() - t0:.1f} s")
     rows = []
     for twin in a.twins.split(","):

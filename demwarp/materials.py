@@ -146,7 +146,7 @@ PARAMETERS = {p.name: p for p in (
     Parameter("cohesion_range", "1", 0.0, (0.0, None),
               "range of cohesion beyond contact, as a fraction of R*", search=(0.0, 0.3)),
     Parameter("restitution_slope", "s m-1", 0.0, (0.0, None),
-              "velocity-dependent restitution e / (1 + s |v_n|)", search=(0.0, 5.0)),
+              "velocity-dependent restitution e / (1 + s v_n), v_n the normal speed", search=(0.0, 5.0)),
     Parameter("air_drag", "1", 0.0, (0.0, None),
               "interstitial air drag, a multiple of still air's at 20 C", search=(0.0, 200.0)),
 )}
@@ -285,10 +285,6 @@ class SizeDistribution:
         _check(p.sum() > 0, f"number fractions sum to zero: {p.tolist()}")
         object.__setattr__(self, "diameters", tuple(d.tolist()))
         object.__setattr__(self, "fractions", tuple((p / p.sum()).tolist()))
-
-    @classmethod
-    def mono(cls, diameter: float) -> "SizeDistribution":
-        return cls((diameter,), (1.0,))
 
     @classmethod
     def lognormal(cls, mode: float, sigma: float, d_min: float, d_max: float,

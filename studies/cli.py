@@ -2,6 +2,7 @@
 
     demwarp validate [--json] [--quick] [--no-liggghts]
     demwarp models [--json]           (the contact sub-models by family)
+    demwarp parameters [--json]       (the parameter catalogue)
     demwarp demo [--particles N] [--device D] [--out DIR]
     demwarp twin NAME [options]       (NAME: a twin of the registry ``twins.TWINS``)
     demwarp study run NAME|FILE [--twin T] [--preset P] [--out DIR] [--scheduler ADDR]
@@ -64,6 +65,19 @@ def _models(args) -> int:
                 extra.append(f"reach {m['reach']} x R*")
             extra.append(f"at a wall: {m['at_wall']}")
             print(f"      ({'; '.join(extra)})")
+    return 0
+
+
+def _parameters(args) -> int:
+    """The parameter catalogue."""
+    from twins.common import PARAMETERS, parameter_table
+
+    if args.json:
+        print(json.dumps({"parameters": [dict(p.as_dict(), kind=p.kind, default=p.default,
+                                              search=list(p.search), low_open=p.low_open)
+                                         for p in PARAMETERS.values()]}))
+    else:
+        print(parameter_table())
     return 0
 
 
@@ -355,6 +369,8 @@ def main(argv=None) -> int:
     v.add_argument("--precision", default="float32", choices=["float32", "float64"])
     md = sub.add_parser("models", help="list the contact sub-models by family")
     md.add_argument("--json", action="store_true")
+    pa = sub.add_parser("parameters", help="the parameter catalogue (markdown table)")
+    pa.add_argument("--json", action="store_true")
     d = sub.add_parser("demo", help="pour and settle a bed of spheres")
     d.add_argument("--particles", type=int, default=2000)
     d.add_argument("--seed", type=int, default=1)
@@ -367,7 +383,8 @@ def main(argv=None) -> int:
     sub.add_parser("calibrate", help="calibrate the base model to measured data")
     sub.add_parser("diagnose", help="calibrate, find what the model gets wrong, extend it")
     args = p.parse_args(argv)
-    return {"validate": _validate, "demo": _demo, "models": _models}[args.command](args)
+    return {"validate": _validate, "demo": _demo, "models": _models,
+            "parameters": _parameters}[args.command](args)
 
 
 if __name__ == "__main__":

@@ -18,8 +18,6 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import xarray as xr  # noqa: E402
 
-BEVERLOO = ("beverloo_C", "beverloo_Dmin_mm")
-
 
 def _inputs(ds: xr.Dataset) -> list[str]:
     return [c for c in ds.coords if c not in ds.dims and ds[c].dims == ("sample",)

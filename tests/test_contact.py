@@ -155,3 +155,12 @@ def test_models_command_lists_every_family(cli_json):
                  "meaning": p["meaning"]} and p["meaning"]
     assert table["families"]["tangential"]["mindlin"]["history"] == 1
     assert table["families"]["cohesion"]["sjkr"]["parameters"][0]["unit"] == "J m-3"
+
+
+def test_readme_parameter_table_is_the_catalogue():
+    from pathlib import Path
+
+    from twins.common import parameter_table
+
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    assert parameter_table() in readme

@@ -6,11 +6,12 @@ import math
 import numpy as np
 import pytest
 
-from demwarp import io, validate
+from demwarp import io
 from demwarp.materials import (ContactLaw, Material, SizeDistribution, check_time_step,
                                reference_medium_distribution, time_step_limits)
 from demwarp.model import ModelBuilder, Wall, lattice_fill
-from demwarp.simulation import Simulation, Solver, SimulationError
+from demwarp.simulation import Simulation, SimulationError, Solver
+from twins import validation as validate
 
 MAT = Material(5e6, 0.3, 1000.0)
 R = 0.55e-3

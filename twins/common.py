@@ -52,6 +52,24 @@ distribution in log-diameter about its D[4,3]
 (:meth:`demwarp.materials.SizeDistribution.widened`).  CLI flags, study designs,
 discrepancy candidates, dataset attributes and the README table derive from it."""
 PARAMETER_NAMES = tuple(n for n, p in PARAMETERS.items() if p.kind == "base")
+
+
+def parameter_table() -> str:
+    """The catalogue as a markdown table (the README's, ``demwarp parameters``)."""
+    def number(x):
+        return "inf" if x is None else f"{x:g}"
+
+    rows = ["| name | unit | kind | default | null | range | search | meaning |",
+            "|---|---|---|---|---|---|---|---|"]
+    for p in PARAMETERS.values():
+        lo, hi = p.range
+        rng = f"{'(' if p.low_open else '['}{number(lo)}, {number(hi)}{')' if hi is None else ']'}"
+        null = "" if p.null is None else number(p.null)
+        rows.append(f"| `{p.name}` | {p.unit} | {p.kind} | {number(p.default)} | {null} | "
+                    f"{rng} | {number(p.search[0])}-{number(p.search[1])} | {p.meaning} |")
+    return "\n".join(rows)
+
+
 DEFAULT_PARAMETERS = {n: PARAMETERS[n].default for n in PARAMETER_NAMES}
 EXTENSION_PARAMETERS = {n: p.null for n, p in PARAMETERS.items() if p.kind == "extension"}
 """Model extensions a twin takes as parameters, with their null values (the base model)."""

@@ -45,19 +45,8 @@ the static bulk density (c, k) and with the flowing densities (c, k of the flowi
 form); d is the size distribution's volume-weighted mean diameter.  Fewer than three
 flowing orifices: no fit, NaN (JSON null) and ``beverloo_reason`` says why.
 
-How far each preset is from ``paper`` (``python benchmarks/presets.py --twin flow
---orifice 12 18``, H100, 2026-12-13, seeds 0 and 1, e 0.5, mu_s 0.5, mu_r 0.1; mass flow
-rate in g/s, mean +- seed std):
-
-=======  =========  ==============  ==============  ===============  ===============
-preset   spheres    12 mm           18 mm           12 mm, CED 5e4   18 mm, CED 5e4
-=======  =========  ==============  ==============  ===============  ===============
-paper    129,637    10.30 +- 0.03   34.7 +- 0.2     6.97 +- 0.44     25.6 +- 0.3
-small    6,402      6.11 +- 0.36    22.2 +- 0.2     0 (no flow)      16.3 +- 0.1
-tiny     1,852      0 (no flow)     19.3 +- 0.3     0 (no flow)      1.6 +- 2.2
-=======  =========  ==============  ==============  ===============  ===============
-
-The coarse presets have particles 2.3-2.7 times larger for the same orifices, so an
+How far each preset is from ``paper`` is measured by ``python benchmarks/presets.py
+--twin flow`` and recorded in benchmarks/RESULTS.md ("Twin presets against paper"). The coarse presets have particles 2.3-2.7 times larger for the same orifices, so an
 orifice is fewer particle diameters wide: their rates are lower and they clog earlier
 (12 mm is 4 diameters at ``tiny``).  Their use is trends and tests, not the paper's
 numbers; compare orifices at equal D/d across presets.  The comparison with LIGGGHTS on

@@ -28,19 +28,9 @@ left on the support), ``runoff_mass_g`` (removed), ``fill_mass_g``, ``fill_level
 (settled fill, mean surface height in the tube), ``bulk_density_kg_m3`` (fill mass over
 the settled fill volume).
 
-How far each preset's angle is from ``paper`` (``python benchmarks/presets.py --twin
-heap``, H100, 2026-12-13, seeds 0 and 1, e 0.5, mu_s 0.5; mean +- seed std in deg):
-
-=======  =========  ===============  ===============  =========================
-preset   spheres    mu_r 0.1         mu_r 0.4         mu_r 0.1, CED 5e4 J/m^3
-=======  =========  ===============  ===============  =========================
-paper    24,515     27.7 +- 0.4      38.9 +- 0.1      48.1 +- 0.4
-small    3,547      29.4 (+1.8)      43.4 (+4.5)      49.0 (+0.9)
-tiny     788        31.6 (+3.9)      45.5 (+6.6)      50.9 (+2.8)
-micro    266        35.4 (+7.7)      48.5 (+9.6)      56.6 (+8.5)
-=======  =========  ===============  ===============  =========================
-
-Coarser presets give steeper heaps (fewer particles across the 40 mm base, a heap only a
+How far each preset's angle is from ``paper`` is measured by ``python
+benchmarks/presets.py --twin heap`` and recorded in benchmarks/RESULTS.md ("Twin presets
+against paper"). Coarser presets give steeper heaps (fewer particles across the 40 mm base, a heap only a
 few particles high); the trends with mu_r and CED keep their sign and order.  The
 comparison with LIGGGHTS on the same heap is benchmarks/liggghts_twins.md.
 
