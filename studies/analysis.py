@@ -9,10 +9,15 @@ from pathlib import Path
 
 import xarray as xr
 
+from twins import TWINS
+
 from .report import _inputs, measures_of
 from .sensitivity import analyze_dataset
 
 MIN_SAMPLES = 300
+CONDITIONS = {t.condition.name for t in TWINS.values() if t.condition is not None}
+"""Dataset dimensions that are operating conditions (a measure along one is analysed at
+each of its values)."""
 
 
 def analyze_run(run_dir, **rs_hdmr_kwargs) -> Path:
@@ -29,9 +34,9 @@ def analyze_run(run_dir, **rs_hdmr_kwargs) -> Path:
         raise ValueError(f"{n_ok} usable samples in {path} (of {ds.sizes['sample']}): RS-HDMR "
                          f"(SALib) needs at least {MIN_SAMPLES}; run more samples")
     names = _inputs(ds)
-    # bulk measures: per sample, or per operating condition (rpm, orifice); the raw
+    # bulk measures: per sample, or per operating condition (a twin's); the raw
     # per-view or per-image values behind a measure are not analysed on their own
-    conditions = {d for d in ds.dims if d in ("rpm", "orifice_mm")}
+    conditions = {d for d in ds.dims if d in CONDITIONS}
     measures = [m for m in measures_of(ds) if set(ds[m].dims) <= {"sample"} | conditions
                 and float(ds[m].std()) > 0]
     sens = analyze_dataset(ds, names, measures, **rs_hdmr_kwargs)

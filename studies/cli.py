@@ -140,15 +140,71 @@ def study_specs(name: str, twin: str | None, preset: str | None) -> dict:
     return {t: designs.builtin_spec(name, t, preset or "paper") for t in twins}
 
 
+def _study_run(args) -> int:
+    """``demwarp study run``: every study is checked (twin, preset, parameters, the run
+    folder) before any cluster starts or anything runs."""
+    from pathlib import Path
+
+    from .runner import check_study, run_study
+
+    specs = study_specs(args.name, args.twin, args.preset)
+    out = Path(args.out or Path("runs") / args.name)
+    for spec in specs.values():
+        check_study(spec, args.preset or spec.preset)
+    if args.limit is not None and args.limit < 1:
+        raise ValueError(f"--limit must be >= 1, got {args.limit}")
+    if args.batch_size is not None and args.batch_size < 1:
+        raise ValueError(f"--batch-size must be >= 1, got {args.batch_size}")
+    scheduler, cluster = args.scheduler, None
+    device = args.device
+    if args.slurm and not scheduler:
+        from dask.distributed import Client
+
+        from .runner import slurm_gpu_cluster
+
+        cluster = slurm_gpu_cluster(args.slurm, walltime=args.walltime,
+                                    directives=args.slurm_directive)
+        scheduler = Client(cluster)
+        device = device or "cuda"
+    elif args.gpus is not None and not scheduler:
+        from dask.distributed import Client
+
+        from .runner import PER_WORKER_GPU, local_gpu_cluster
+
+        cluster = local_gpu_cluster(args.gpus or None)
+        scheduler = Client(cluster)
+        device = PER_WORKER_GPU
+    elif args.workers and not scheduler:
+        from dask.distributed import Client, LocalCluster
+
+        cluster = LocalCluster(n_workers=args.workers, threads_per_worker=1,
+                               processes=True, dashboard_address=None)
+        scheduler = Client(cluster)
+    try:
+        for twin, spec in specs.items():
+            folder = out if len(specs) == 1 else out / twin
+            path = run_study(spec, folder, preset=args.preset, device=device,
+                             scheduler=scheduler, limit=args.limit,
+                             batch_size=args.batch_size, progress=not args.no_progress)
+            print(f"{spec.name}: {path}")
+    finally:
+        if cluster is not None:
+            scheduler.close()
+            cluster.close()
+    return 0
+
+
 def _study(argv) -> int:
     from pathlib import Path
+
+    from twins import TWINS
 
     p = argparse.ArgumentParser(prog="demwarp study")
     sub = p.add_subparsers(dest="action", required=True)
     r = sub.add_parser("run", help="run a study (resumes whatever the folder holds)")
     r.add_argument("name", help="a built-in study (jenkins2024, jenkins2024-sobol, "
                                 "jenkins2024-lhs, quick) or a study TOML file")
-    r.add_argument("--twin", choices=["heap", "flow", "drum"], default=None)
+    r.add_argument("--twin", choices=list(TWINS), default=None)
     r.add_argument("--preset", default=None)
     r.add_argument("--out", default=None, help="run folder (default runs/NAME)")
     r.add_argument("--scheduler", default=None, help="dask.distributed scheduler address")
@@ -188,47 +244,11 @@ def _study(argv) -> int:
         print(text)
         return 0
     if args.action == "run":
-        from .runner import run_study
-
-        specs = study_specs(args.name, args.twin, args.preset)
-        out = Path(args.out or Path("runs") / args.name)
-        scheduler, cluster = args.scheduler, None
-        device = args.device
-        if args.slurm and not scheduler:
-            from dask.distributed import Client
-
-            from .runner import slurm_gpu_cluster
-
-            cluster = slurm_gpu_cluster(args.slurm, walltime=args.walltime,
-                                        directives=args.slurm_directive)
-            scheduler = Client(cluster)
-            device = device or "cuda"
-        elif args.gpus is not None and not scheduler:
-            from dask.distributed import Client
-
-            from .runner import PER_WORKER_GPU, local_gpu_cluster
-
-            cluster = local_gpu_cluster(args.gpus or None)
-            scheduler = Client(cluster)
-            device = PER_WORKER_GPU
-        elif args.workers and not scheduler:
-            from dask.distributed import Client, LocalCluster
-
-            cluster = LocalCluster(n_workers=args.workers, threads_per_worker=1,
-                                   processes=True, dashboard_address=None)
-            scheduler = Client(cluster)
         try:
-            for twin, spec in specs.items():
-                folder = out if len(specs) == 1 else out / twin
-                path = run_study(spec, folder, preset=args.preset, device=device,
-                                 scheduler=scheduler, limit=args.limit,
-                                 batch_size=args.batch_size, progress=not args.no_progress)
-                print(f"{spec.name}: {path}")
-        finally:
-            if cluster is not None:
-                scheduler.close()
-                cluster.close()
-        return 0
+            return _study_run(args)
+        except ValueError as e:
+            print(f"demwarp study run: {e}", file=sys.stderr)
+            return 2
     if args.action == "analyze":
         from .analysis import analyze_run
 

@@ -17,6 +17,7 @@ twin's own status.
 from __future__ import annotations
 
 import datetime as _dt
+import hashlib
 import json
 import os
 import platform
@@ -28,6 +29,7 @@ import numpy as np
 import xarray as xr
 
 from twins import Twin, get_twin
+from twins.common import PARAMETERS
 
 from .designs import StudySpec
 
@@ -57,7 +59,7 @@ def provenance(spec: StudySpec, preset: str, device_name: str, wall_s: float) ->
 # ------------------------------------------------------------------------------ samples
 def sample_table(spec: StudySpec, limit: int | None = None):
     """The study's samples: design rows x replicate seeds, as (inputs n x d, names,
-    seeds)."""
+    seeds); the first ``limit`` of them if given."""
     X, names = spec.sample()
     X = np.asarray(X, float)
     seeds = np.asarray(spec.seeds, int)
@@ -223,73 +225,200 @@ def default_batch_size(device: str | None) -> int:
     return 256 if wp.get_device(device).is_cuda else 16
 
 
+MANIFEST = "run.json"
+
+
+def _design_hash(X: np.ndarray, names, seeds) -> str:
+    h = hashlib.sha1()
+    h.update(json.dumps(list(names)).encode())
+    h.update(np.ascontiguousarray(X, dtype=np.float64).tobytes())
+    h.update(np.ascontiguousarray(seeds, dtype=np.int64).tobytes())
+    return h.hexdigest()
+
+
+def check_study(spec: StudySpec, preset: str) -> None:
+    """Refuse, before anything runs, a study its twin cannot run: an unknown preset, a
+    parameter the catalogue does not know or in other units, bounds or levels outside
+    the catalogue's range (the study's own checks refuse another twin's conditions)."""
+    twin = get_twin(spec.twin)
+    twin.get_preset(preset)
+    for p in spec.parameters:
+        if p.name not in PARAMETERS:
+            raise ValueError(f"parameter {p.name!r} is not one the {spec.twin} twin takes; "
+                             f"the parameters are {', '.join(PARAMETERS)}")
+        entry = PARAMETERS[p.name]
+        for v in (p.levels or ()) + tuple(p.bounds or ()):
+            try:
+                entry.check(v)
+            except ValueError as e:
+                raise ValueError(f"parameter {p.name!r}: {e}") from None
+        if p.units != entry.unit:
+            raise ValueError(f"parameter {p.name!r}: units {p.units!r}, but the {spec.twin} "
+                             f"twin takes it in {entry.unit!r}")
+
+
+def _manifest(spec: StudySpec, preset: str, X, names, seeds) -> dict:
+    import demwarp
+
+    return {"study": spec.to_dict(), "twin": spec.twin, "preset": preset,
+            "design_hash": _design_hash(X, names, seeds), "n_samples": int(len(X)),
+            "demwarp_version": demwarp.__version__, "git_commit": git_commit()}
+
+
+def _check_manifest(out: Path, manifest: dict) -> None:
+    """Refuse to resume into a folder that holds another study, naming what differs."""
+    path = out / MANIFEST
+    if not path.exists():
+        if any((out / "batches").glob("*.nc")):
+            raise ValueError(f"{out} holds batches but no {MANIFEST}: it was not written by "
+                             f"this version; use a new --out folder")
+        return
+    try:
+        old = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as e:
+        raise ValueError(f"{path} is unreadable ({e}); use a new --out folder") from None
+    diffs = []
+    for key in ("twin", "preset", "n_samples", "design_hash"):
+        if old.get(key) != manifest[key]:
+            diffs.append(f"{key} {old.get(key)!r} (this run: {manifest[key]!r})")
+    a, b = old.get("study", {}), manifest["study"]
+    for key in sorted(set(a) | set(b)):
+        if key not in ("name", "description") and a.get(key) != b.get(key):
+            diffs.append(f"study {key} {a.get(key)!r} (this run: {b.get(key)!r})")
+    if diffs:
+        raise ValueError(f"{out} holds another study: {'; '.join(diffs)}; rerun with the "
+                         f"same study or use a new --out folder")
+
+
+def _finished_samples(paths) -> dict:
+    """Sample index -> batch file, of the readable batch files (an unreadable one, as a
+    file cut by a full disk, counts as not done and is recomputed)."""
+    done = {}
+    for p in paths:
+        try:
+            with xr.open_dataset(p) as d:
+                idx = d["sample"].values.astype(int)
+        except Exception:  # noqa: BLE001 - any unreadable file is simply not done
+            continue
+        for i in idx:
+            done.setdefault(int(i), p)
+    return done
+
+
 def run_study(spec: StudySpec, out_dir, *, preset: str | None = None, device: str | None = None,
               scheduler=None, limit: int | None = None, batch_size: int | None = None,
               progress: bool = True) -> Path:
     """Run ``spec`` into ``out_dir`` (resuming whatever is already there) and write
     ``results.nc``; returns its path.  ``scheduler``: a ``dask.distributed`` address, a
-    ``Client`` or a cluster object (then each batch is a task)."""
+    ``Client`` or a cluster object (then each batch is a task).
+
+    The folder records what it holds (``run.json``: the study, the preset, a hash of
+    the design's samples and seeds, the code version); a rerun of another study into it
+    is refused, naming what differs.  Finished samples are kept by index, so a rerun
+    with another ``batch_size`` or ``limit`` computes only the samples not yet done.
+    ``results.nc`` holds every sample of the design, with status ``not run`` for those
+    beyond ``limit``."""
     out = Path(out_dir)
-    (out / "batches").mkdir(parents=True, exist_ok=True)
     preset = preset or spec.preset
-    X, names, seeds = sample_table(spec, limit)
-    n = len(X)
-    size = int(batch_size or default_batch_size(device))
-    if size < 1:
-        raise ValueError(f"batch size must be >= 1, got {size!r}")
-    starts = list(range(0, n, size))
-    path_of = {k: out / "batches" / f"b{k // size:05d}.nc" for k in starts}
+    check_study(spec, preset)
+    if limit is not None and limit < 1:
+        raise ValueError(f"--limit must be >= 1, got {limit!r}")
+    if batch_size is not None and (isinstance(batch_size, bool) or int(batch_size) < 1):
+        raise ValueError(f"--batch-size must be >= 1, got {batch_size!r}")
+    size = int(default_batch_size(device) if batch_size is None else batch_size)
+    X_all, names, seeds_all = sample_table(spec)
+    manifest = _manifest(spec, preset, X_all, names, seeds_all)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {out} is a file, not a folder")
+    if out.is_dir():
+        _check_manifest(out, manifest)
+    n = len(X_all) if limit is None else min(int(limit), len(X_all))
+    (out / "batches").mkdir(parents=True, exist_ok=True)
+    if not (out / MANIFEST).exists():
+        (out / MANIFEST).write_text(json.dumps(manifest, indent=1))
     (out / "study.toml").write_text(spec.to_toml())
-    todo = [k for k in starts if not path_of[k].exists()]
+    done = _finished_samples(sorted((out / "batches").glob("*.nc")))
+    missing = [i for i in range(n) if i not in done]
+    chunks = [missing[k:k + size] for k in range(0, len(missing), size)]
     conditions = dict(spec.conditions)
 
-    def args_of(k):
-        sl = slice(k, min(k + size, n))
-        return (spec.twin, preset, np.arange(n)[sl], X[sl], names, seeds[sl], conditions, device)
+    def args_of(chunk):
+        idx = np.asarray(chunk)
+        return (spec.twin, preset, idx, X_all[idx], names, seeds_all[idx], conditions, device)
+
+    def path_of(chunk):
+        return out / "batches" / f"b{chunk[0]:06d}-{chunk[-1]:06d}.nc"
 
     t0 = time.perf_counter()
-    bar = _progress(n, n - sum(min(size, n - k) for k in todo), progress)
+    bar = _progress(n, n - len(missing), progress)
     if scheduler is None:
-        for k in todo:
-            ds = run_batch(*args_of(k))
-            _write_atomic(ds, path_of[k])
+        for chunk in chunks:
+            ds = run_batch(*args_of(chunk))
+            _write_atomic(ds, path_of(chunk))
             bar.update(ds.sizes["sample"])
     else:
         from dask.distributed import Client, as_completed
 
         client = scheduler if isinstance(scheduler, Client) else Client(scheduler)
-        futures = {client.submit(run_batch, *args_of(k), pure=False): k for k in todo}
+        futures = {client.submit(run_batch, *args_of(c), pure=False): c for c in chunks}
         for fut in as_completed(futures):
             ds = fut.result()
-            _write_atomic(ds, path_of[futures[fut]])
+            _write_atomic(ds, path_of(futures[fut]))
             bar.update(ds.sizes["sample"])
         if client is not scheduler:
             client.close()
     bar.close()
-    return merge_batches(spec, out, preset, [path_of[k] for k in starts],
+    return merge_batches(spec, out, preset, X_all, names, seeds_all,
                          time.perf_counter() - t0)
 
 
-def merge_batches(spec: StudySpec, out: Path, preset: str, paths, wall_s: float) -> Path:
+def merge_batches(spec: StudySpec, out: Path, preset: str, X, names, seeds,
+                  wall_s: float) -> Path:
+    """``results.nc``: every sample of the design (rows of ``X``), those of the batch
+    files with their values and status, the others with status ``not run``."""
+    done = _finished_samples(sorted((out / "batches").glob("*.nc")))
     parts = []
     devices = set()
     total = 0.0
-    for p in paths:
+    for p in sorted(set(done.values())):
         with xr.open_dataset(p) as d:
-            parts.append(d.load())
+            keep = [int(i) for i in d["sample"].values if done[int(i)] == p]
+            parts.append(d.sel(sample=keep).load())
             devices.add(d.attrs.get("device", "unknown"))
             total += float(d.attrs.get("wall_time_s", 0.0))
-    ds = xr.concat(parts, dim="sample", data_vars="all", coords="minimal", join="outer",
-                   combine_attrs="override")
+    n = len(X)
+    if parts:
+        ds = xr.concat(parts, dim="sample", data_vars="all", coords="minimal", join="outer",
+                       combine_attrs="override")
+        ds = ds.sortby("sample")
+    else:
+        ds = xr.Dataset(coords={"sample": np.zeros(0, np.int64)})
     ds.attrs = {}
-    ds = ds.sortby("sample")
+    ds = ds.reindex(sample=np.arange(n, dtype=np.int64))
+    ran = np.isin(np.arange(n), list(done))
     for k in ("status", "message"):
-        ds[k] = ds[k].astype(str)
+        vals = ds[k].values if k in ds else np.full(n, "", dtype=object)
+        vals = np.array([str(v) if r else ("not run" if k == "status" else "")
+                         for v, r in zip(vals, ran)], dtype=object)
+        ds[k] = (("sample",), vals.astype(str), ds[k].attrs if k in ds else {})
+    if "n_particles" in ds:
+        ds["n_particles"] = ds["n_particles"].fillna(-1).astype(np.int64)
+    ds = ds.assign_coords(seed=("sample", np.asarray(seeds, np.int64)),
+                          **{name: ("sample", np.asarray(X[:, k], float))
+                             for k, name in enumerate(names)})
+    for name in names:
+        ds[name].attrs.update(_parameter_attrs(spec, name))
     ds.attrs.update(provenance(spec, preset, ", ".join(sorted(devices)), total))
     ds.attrs["wall_time_this_run_s"] = float(wall_s)
+    ds.attrs["n_not_run"] = int(n - ran.sum())
     path = out / "results.nc"
     _write_atomic(ds, path)
     return path
+
+
+def _parameter_attrs(spec: StudySpec, name: str) -> dict:
+    p = next(q for q in spec.parameters if q.name == name)
+    return {"units": p.units, "long_name": p.long_name}
 
 
 class _NoBar:

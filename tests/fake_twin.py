@@ -50,6 +50,7 @@ def flatten(rec: dict) -> dict:
     return out
 
 
-TWIN = Twin(name="drum", instrument="fake drum", presets={}, measures={"angle_deg": "deg"},
+TWIN = Twin(name="drum", instrument="fake drum", presets={"tiny": None, "paper": None},
+            measures={"angle_deg": "deg"},
             condition=Condition("rpm", "rpm", "drum speed"), run_batch=run_fake_batch,
             flatten=flatten, values=lambda rec, name: rec[name], cli=None)

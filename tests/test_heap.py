@@ -166,6 +166,22 @@ def test_bad_preset_and_options(capsys):
     assert "restitution" in err.err and err.out == ""
 
 
+def test_out_that_is_a_file_is_refused_before_simulating(tmp_path, capsys, monkeypatch):
+    def must_not_run(*args, **kwargs):
+        raise AssertionError("simulated although --out is a file")
+
+    monkeypatch.setattr(heap, "run_heap_batch", must_not_run)
+    target = tmp_path / "result.txt"
+    target.write_text("keep me")
+    assert heap.cli(["--preset", "tiny", "--json", "--out", str(target)]) == 2
+    err = capsys.readouterr()
+    assert "is a file, not a folder" in err.err and err.out == ""
+    assert target.read_text() == "keep me"
+    # the extension flags come from the catalogue
+    assert heap.cli(["--preset", "tiny", "--rolling-damping", "-1", "--json"]) == 2
+    assert "rolling_damping must be >= 0, got -1" in capsys.readouterr().err
+
+
 def test_presets_state_what_they_change():
     paper = heap.get_preset("paper")
     assert paper.sizes.volume_weighted_mean() == pytest.approx(1.1e-3)

@@ -68,6 +68,74 @@ def test_resume_after_a_kill_loses_and_repeats_nothing(fake, tmp_path, monkeypat
     xr.testing.assert_identical(a.drop_attrs(), b.drop_attrs())
 
 
+def test_resume_with_another_batch_size_or_limit_computes_only_what_is_missing(fake, tmp_path):
+    out = tmp_path / "run"
+    first = xr.open_dataset(runner.run_study(spec(), out, batch_size=4, limit=10, progress=False))
+    # every sample of the design is in results.nc, those beyond the limit as "not run"
+    assert first.sizes["sample"] == 40 and first.attrs["n_not_run"] == 30
+    status = first["status"].values.astype(str)
+    assert set(status[:10]) == {"ok"} and set(status[10:]) == {"not run"}
+    assert np.isnan(first["angle_deg"].values[10:]).all()
+    X, names = spec().sample()
+    np.testing.assert_allclose(first["mu_r"].values, X[:, names.index("mu_r")])
+    assert first["ced"].attrs["units"] == "J m-3"
+    path = runner.run_study(spec(), out, batch_size=16, progress=False)
+    calls = fake.read_text().splitlines()
+    assert len(calls) == 40 and len(set(calls)) == 40       # the first 10 were kept
+    ref = runner.run_study(spec(), tmp_path / "ref", batch_size=8, progress=False)
+    a, b = xr.open_dataset(path), xr.open_dataset(ref)
+    xr.testing.assert_identical(a.drop_attrs(), b.drop_attrs())
+
+
+def test_resume_into_a_folder_of_another_study_is_refused(fake, tmp_path):
+    out = tmp_path / "run"
+    runner.run_study(spec(n=8), out, batch_size=4, progress=False)
+    before = sorted(p.name for p in (out / "batches").iterdir())
+    with pytest.raises(ValueError, match=r"holds another study: preset 'tiny' \(this run: 'paper'\)"):
+        runner.run_study(spec(n=8), out, preset="paper", progress=False)
+    with pytest.raises(ValueError, match="holds another study.*n_samples 8 .this run: 16."):
+        runner.run_study(spec(n=16), out, progress=False)
+    assert sorted(p.name for p in (out / "batches").iterdir()) == before
+    assert len(fake.read_text().splitlines()) == 8
+
+
+def test_a_study_its_twin_cannot_run_is_refused_before_anything_runs(fake, tmp_path):
+    base = spec(n=8).to_dict()
+    bad = {
+        "unknown preset 'nosuch'": dict(base, preset="nosuch"),
+        r"mu_s must be >= 0, got -1": dict(base, parameters=[
+            dict(p, bounds=[-1.0, 0.5]) if p["name"] == "mu_s" else p
+            for p in base["parameters"]]),
+        "'stiffness' is not one the drum twin takes": dict(base, parameters=[
+            *base["parameters"], {"name": "stiffness", "units": "Pa", "bounds": [1, 2]}]),
+        r"units 'J/m\^3', but the drum twin takes it in 'J m-3'": dict(base, parameters=[
+            dict(p, units="J/m^3") if p["name"] == "ced" else p for p in base["parameters"]]),
+    }
+    for message, d in bad.items():
+        with pytest.raises(ValueError, match=message):
+            runner.run_study(designs.StudySpec.from_dict(d), tmp_path / "run", progress=False)
+        assert not (tmp_path / "run").exists()
+    for kw, message in (({"batch_size": 0}, "--batch-size must be >= 1"),
+                        ({"limit": 0}, "--limit must be >= 1")):
+        with pytest.raises(ValueError, match=message):
+            runner.run_study(spec(n=8), tmp_path / "run", progress=False, **kw)
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(ValueError, match="is a file, not a folder"):
+        runner.run_study(spec(n=8), tmp_path / "file", progress=False)
+    assert not fake.exists()                                  # nothing ran
+
+
+def test_study_run_errors_are_one_line(fake, tmp_path, capsys):
+    from studies.cli import main
+
+    f = tmp_path / "s.toml"
+    f.write_text(spec(n=8).to_toml().replace('preset = "tiny"', 'preset = "nosuch"'))
+    assert main(["study", "run", str(f), "--out", str(tmp_path / "o"), "--no-progress"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and "unknown preset 'nosuch'" in err and "Traceback" not in err
+    assert not (tmp_path / "o").exists()
+
+
 def test_failed_sample_is_recorded_and_the_study_goes_on(fake, tmp_path, monkeypatch):
     s = spec(n=16)
     X, names = s.sample()

@@ -569,10 +569,14 @@ def out_dir(path) -> Path | None:
 
 
 def run_cli(argv, build_parser, run_from_args, summary) -> int:
-    """Shared CLI driver: parse, run, print; bad input gives exit code 2 and a message
-    on stderr (never a traceback)."""
+    """Shared CLI driver: parse, check the output folder, run, print; bad input gives
+    exit code 2 and a message on stderr (never a traceback), before anything runs."""
     parser = build_parser()
     args = parser.parse_args(list(argv))
+    out = getattr(args, "out", None)
+    if out is not None and Path(out).exists() and not Path(out).is_dir():
+        print(f"{parser.prog}: error: --out {out} is a file, not a folder", file=sys.stderr)
+        return 2
     try:
         record = run_from_args(args)
     except ValueError as exc:
