@@ -31,6 +31,17 @@ from .materials import check_time_step, time_step_limits
 from .model import Model
 
 
+def resolve_device(device: str | None):
+    """The Warp device called ``device`` (None: Warp's default); ValueError naming it and
+    the devices this machine has if there is no such device."""
+    try:
+        return wp.get_device(device)
+    except (RuntimeError, ValueError):
+        have = ", ".join(d.alias for d in wp.get_devices())
+        raise ValueError(f"device {device!r} is not available here; this machine has: "
+                         f"{have}") from None
+
+
 class SimulationError(RuntimeError):
     """A simulation that went wrong (NaN, runaway, neighbour overflow)."""
 
@@ -192,7 +203,7 @@ class Solver:
                  max_speed: float = 50.0, impact_speed: float = 1.0,
                  check_every: int = 200, graph: bool | None = None):
         self.model = model
-        self.device = wp.get_device(device)
+        self.device = resolve_device(device)
         self.kern = kernels.kernels_for(precision)
         self.precision = precision
         r_min = float(model.radius.min())

@@ -85,10 +85,20 @@ def _demo(args) -> int:
     """Pour and settle a bed in a 20 mm tube; print what happened; optional VTK."""
     from pathlib import Path
 
+    import math
+
     from demwarp import io
+    from demwarp.materials import PARAMETERS
     from twins.liggghts import bed_height, coordination_number
     from twins.validation import poured_bed
 
+    if args.particles < 1:
+        raise ValueError(f"--particles must be >= 1, got {args.particles}")
+    if not (math.isfinite(args.settle) and args.settle > 0):
+        raise ValueError(f"--settle must be > 0 s, got {args.settle}")
+    PARAMETERS["ced"].check(args.ced)
+    if args.out and Path(args.out).exists() and not Path(args.out).is_dir():
+        raise ValueError(f"--out {args.out} is a file, not a folder")
     t0 = time.perf_counter()
     _, r, sim = poured_bed(args.particles, args.seed, args.ced, args.settle, device=args.device)
     x = sim.positions()
@@ -111,6 +121,10 @@ def _twin(argv) -> int:
     from twins import TWINS
 
     name = argv[0]
+    if name in ("-h", "--help"):
+        print("usage: demwarp twin NAME [options]; NAME is one of " + ", ".join(TWINS)
+              + " (demwarp twin NAME --help for its options)")
+        return 0
     if name not in TWINS:
         print(f"demwarp twin: unknown twin {name!r}; the twins are {', '.join(TWINS)}",
               file=sys.stderr)
@@ -131,8 +145,14 @@ def study_specs(name: str, twin: str | None, preset: str | None) -> dict:
     from . import designs
 
     if Path(name).suffix == ".toml" or Path(name).exists():
+        if not Path(name).is_file():
+            raise ValueError(f"study file {name} not found")
         spec = designs.StudySpec.from_toml(name)
         return {spec.twin: spec}
+    known = ("jenkins2024", "jenkins2024-sobol", "jenkins2024-lhs", "quick")
+    if name not in known:
+        raise ValueError(f"unknown study {name!r}: give a built-in ({', '.join(known)}) or a "
+                         f"study TOML file")
     if name == "quick":
         base = designs.jenkins2024(twin or "heap", preset or "micro")
         return {base.twin: designs.space_filling_companion(base, "sobol", n=QUICK_SAMPLES)}
@@ -236,6 +256,11 @@ def _study(argv) -> int:
 
         from .sensitivity import compare_designs, format_comparison
 
+        for d in (args.grid_dir, args.space_dir):
+            if not (Path(d) / "sensitivity.nc").exists():
+                print(f"demwarp study compare: {Path(d) / 'sensitivity.nc'} not found: run "
+                      f"demwarp study analyze {d} first", file=sys.stderr)
+                return 1
         a, b = (xr.open_dataset(Path(d) / "sensitivity.nc") for d in (args.grid_dir, args.space_dir))
         text = format_comparison(compare_designs(a, b))
         (Path(args.grid_dir) / "design_comparison.md").write_text(
@@ -261,7 +286,11 @@ def _study(argv) -> int:
         return 0
     from .report import write_report
 
-    print(write_report(args.dir))
+    try:
+        print(write_report(args.dir))
+    except ValueError as e:
+        print(f"demwarp study report: {e}", file=sys.stderr)
+        return 1
     return 0
 
 
@@ -373,6 +402,11 @@ def _discrepancy(action: str, argv) -> int:
 
 def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == ["--version"]:
+        import demwarp
+
+        print(f"demwarp {demwarp.__version__}")
+        return 0
     if argv and argv[0] == "twin":
         return _twin(argv[1:])
     if argv and argv[0] == "study":
@@ -403,8 +437,13 @@ def main(argv=None) -> int:
     sub.add_parser("calibrate", help="calibrate the base model to measured data")
     sub.add_parser("diagnose", help="calibrate, find what the model gets wrong, extend it")
     args = p.parse_args(argv)
-    return {"validate": _validate, "demo": _demo, "models": _models,
-            "parameters": _parameters}[args.command](args)
+    command = {"validate": _validate, "demo": _demo, "models": _models,
+               "parameters": _parameters}[args.command]
+    try:
+        return command(args)
+    except ValueError as e:
+        print(f"demwarp {args.command}: {e}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
+from demwarp.simulation import resolve_device
 from twins import Twin, get_twin
 from twins.common import PARAMETERS
 
@@ -218,11 +219,9 @@ def _write_atomic(ds: xr.Dataset, path: Path) -> None:
 
 
 def default_batch_size(device: str | None) -> int:
-    import warp as wp
-
     if device == PER_WORKER_GPU:
         return 256
-    return 256 if wp.get_device(device).is_cuda else 16
+    return 256 if resolve_device(device).is_cuda else 16
 
 
 MANIFEST = "run.json"
@@ -325,6 +324,8 @@ def run_study(spec: StudySpec, out_dir, *, preset: str | None = None, device: st
         raise ValueError(f"--limit must be >= 1, got {limit!r}")
     if batch_size is not None and (isinstance(batch_size, bool) or int(batch_size) < 1):
         raise ValueError(f"--batch-size must be >= 1, got {batch_size!r}")
+    if device != PER_WORKER_GPU:
+        resolve_device(device)
     size = int(default_batch_size(device) if batch_size is None else batch_size)
     X_all, names, seeds_all = sample_table(spec)
     manifest = _manifest(spec, preset, X_all, names, seeds_all)
