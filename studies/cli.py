@@ -8,6 +8,8 @@
     demwarp study run NAME|FILE [--twin T] [--preset P] [--out DIR] [--scheduler ADDR]
                                 [--workers N] [--gpus N] [--limit N] [--device D]
                                 [--batch-size B]
+    demwarp study anova TABLE.csv [--factor NAME=LOW,HIGH ...] [--response NAME ...]
+                        [--model linear|2fi|quadratic] [--reduce ALPHA] [--json] [--out DIR]
     demwarp study analyze DIR
     demwarp study report DIR
     demwarp calibrate MEASURED [--twin T] [--preset P] [--free ...] [--out DIR] [--json]
@@ -214,6 +216,37 @@ def _study_run(args) -> int:
     return 0
 
 
+def _study_anova(args) -> int:
+    from . import response_surface as rs
+
+    factors = {}
+    for item in args.factor:
+        name, sep, values = item.partition("=")
+        parts = values.split(",")
+        if not sep or len(parts) != 2:
+            raise ValueError(f"--factor {item!r}: write NAME=LOW,HIGH, e.g. mu_r=0,0.1")
+        try:
+            factors[name.strip()] = (float(parts[0]), float(parts[1]))
+        except ValueError:
+            raise ValueError(f"--factor {item!r}: LOW and HIGH must be numbers") from None
+    if args.reduce is not None and not 0 < args.reduce < 1:
+        raise ValueError(f"--reduce must lie in (0, 1), got {args.reduce}")
+    coded, names, low, high, responses = rs.read_run_table(args.source, factors,
+                                                           args.response)
+    fits = []
+    for name, y in responses.items():
+        fit = rs.fit_response(coded, y, names, model=args.model, low=low, high=high,
+                              response=name)
+        fits.append(fit if args.reduce is None else rs.reduce_model(fit, args.reduce))
+    if args.out:
+        rs.write_anova(fits, args.out)
+    if args.json:
+        print(json.dumps({"responses": {f.response: f.to_json() for f in fits}}))
+    else:
+        print("\n".join(rs.anova_table_markdown(f) for f in fits))
+    return 0
+
+
 def _study(argv) -> int:
     from pathlib import Path
 
@@ -246,11 +279,30 @@ def _study(argv) -> int:
     for action in ("analyze", "report"):
         a = sub.add_parser(action)
         a.add_argument("dir")
+    an = sub.add_parser("anova", help="response-surface ANOVA of a CSV run table "
+                                      "(Design-Expert conventions)")
+    an.add_argument("source", help="a CSV run table: one column per factor and per response")
+    an.add_argument("--factor", action="append", default=[], metavar="NAME=LOW,HIGH",
+                    help="a factor column and the actual values coded -1 and +1 (repeatable); "
+                         "without any, the non-response columns are coded factors")
+    an.add_argument("--response", action="append", default=[], metavar="NAME",
+                    help="a response column (repeatable; default: every non-factor column)")
+    an.add_argument("--model", default="quadratic", choices=["linear", "2fi", "quadratic"])
+    an.add_argument("--reduce", type=float, default=None, metavar="ALPHA",
+                    help="hierarchical backward elimination of terms with p > ALPHA")
+    an.add_argument("--json", action="store_true")
+    an.add_argument("--out", default=None, help="write anova.nc, report.md and figures/ here")
     c = sub.add_parser("compare", help="first-order indices of a grid run against a "
                                        "space-filling run of the same ranges")
     c.add_argument("grid_dir")
     c.add_argument("space_dir")
     args = p.parse_args(argv)
+    if args.action == "anova":
+        try:
+            return _study_anova(args)
+        except ValueError as e:
+            print(f"demwarp study anova: {e}", file=sys.stderr)
+            return 2
     if args.action == "compare":
         import xarray as xr
 
