@@ -150,11 +150,38 @@ PARAMETERS = {p.name: p for p in (
     Parameter("air_drag", "1", 0.0, (0.0, None),
               "interstitial air drag, a multiple of still air's at 20 C", search=(0.0, 200.0)),
 )}
-"""The engine's parameter catalogue: the fields of :class:`ContactLaw` (the twins add
-the size distribution's ``psd_width``, :data:`twins.common.PARAMETERS`)."""
+"""The engine's parameter catalogue: the fields of :class:`ContactLaw` and of
+:class:`BodyForces` (the twins add the size distribution's ``psd_width``,
+:data:`twins.common.PARAMETERS`)."""
 
-EXTENSIONS = {name: p.null for name, p in PARAMETERS.items() if p.null is not None}
+BODY_PARAMETERS = ("air_drag",)
+"""The catalogue entries that are fields of :class:`BodyForces`, not of a contact law."""
+EXTENSIONS = {name: p.null for name, p in PARAMETERS.items()
+              if p.null is not None and name not in BODY_PARAMETERS}
 """Null value of every contact-law extension of :class:`ContactLaw`."""
+
+
+@dataclass(frozen=True)
+class BodyForces:
+    """Forces on every particle of a world that are not contacts (the ``body``
+    sub-model family of :mod:`demwarp.contact`; gravity itself is the Model's vector).
+
+    air_drag: interstitial air drag, as a multiple of the drag of still air at 20 C
+        (Schiller-Naumann, viscosity 1.81e-5 Pa s, density 1.204 kg/m^3), on every
+        particle of the world (0: vacuum, the base model; 1: real air).
+    """
+
+    air_drag: float = 0.0
+
+    def __post_init__(self):
+        for name in BODY_PARAMETERS:
+            PARAMETERS[name].check(getattr(self, name))
+
+    def value(self, name: str) -> float:
+        """The value of parameter ``name``; ValueError if it is not a body force's."""
+        if name not in BODY_PARAMETERS:
+            raise ValueError(f"body forces have no parameter {name!r}")
+        return float(getattr(self, name))
 
 
 @dataclass(frozen=True)
@@ -191,9 +218,8 @@ class ContactLaw:
         between particles, not at walls.
     restitution_slope: velocity-dependent restitution e(v) = e / (1 + s |v_n|), v_n the
         instantaneous normal relative speed, s in s/m (0: constant e).
-    air_drag: interstitial air drag, as a multiple of the drag of still air at 20 C
-        (Schiller-Naumann, viscosity 1.81e-5 Pa s, density 1.204 kg/m^3), on every
-        particle of the world (0: vacuum, the base model; 1: real air).
+
+    Air drag, a body force, is not a contact-law parameter: see :class:`BodyForces`.
 
     extra: values of the parameters of contact sub-models registered outside this
         class (:func:`demwarp.contact.register`), name -> value.
@@ -209,12 +235,12 @@ class ContactLaw:
     rolling_damping: float = 0.0
     cohesion_range: float = 0.0
     restitution_slope: float = 0.0
-    air_drag: float = 0.0
     extra: dict = field(default_factory=dict, hash=False)
 
     def __post_init__(self):
         for name, parameter in PARAMETERS.items():
-            parameter.check(getattr(self, name))
+            if name not in BODY_PARAMETERS:
+                parameter.check(getattr(self, name))
         for name, value in self.extra.items():
             _check(not hasattr(self, name),
                    f"extra parameter {name!r} is a field of ContactLaw: set it directly")
@@ -251,7 +277,7 @@ def wall_law_from(particle_law: ContactLaw, cohesion: bool = False) -> ContactLa
     """The particle-wall law of a particle-particle law: the same parameters (the
     reference twins' choice) with mu_s and mu_r times ``wall_friction``; SJKR at the wall
     with the particle ``ced`` if ``cohesion``, else with ``wall_ced`` (none by default).
-    Bridging and air drag are particle-particle and per-particle effects: off here."""
+    Bridging is a particle-particle effect: off here."""
     law = particle_law
     f = law.wall_friction
     if cohesion:
@@ -259,7 +285,7 @@ def wall_law_from(particle_law: ContactLaw, cohesion: bool = False) -> ContactLa
     else:
         ced, on = law.wall_ced, law.wall_ced > 0.0
     return replace(law, mu_s=law.mu_s * f, mu_r=law.mu_r * f, ced=ced, cohesion=on,
-                   wall_friction=1.0, wall_ced=0.0, cohesion_range=0.0, air_drag=0.0)
+                   wall_friction=1.0, wall_ced=0.0, cohesion_range=0.0)
 
 
 # ----------------------------------------------------------------------------------

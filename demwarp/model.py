@@ -16,7 +16,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from . import contact
-from .materials import (ContactLaw, Material, effective_shear, effective_youngs,
+from .materials import (BodyForces, ContactLaw, Material, effective_shear, effective_youngs,
                         wall_law_from)
 
 INFINITE = 1.0e30
@@ -141,6 +141,7 @@ class World:
     velocities: np.ndarray | None = None
     spins: np.ndarray | None = None
     label: str = ""
+    body: BodyForces = field(default_factory=BodyForces)
 
 
 class ModelBuilder:
@@ -156,13 +157,14 @@ class ModelBuilder:
     def add_world(self, positions, radii, *, material: Material, law: ContactLaw,
                   box, walls=(), wall_law: ContactLaw | None = None,
                   velocities=None, spins=None, label: str = "",
-                  wall_overlap: float = 0.05) -> int:
+                  wall_overlap: float = 0.05, body: BodyForces | None = None) -> int:
         """Add a world and return its index.
 
         positions (n x 3) [m] and radii (n) [m] of its particles, relative to the world's
         own origin; ``box`` = (lo, hi) corners of the sink box: particles that leave it are
         removed and counted.  ``wall_law`` defaults to ``law`` without wall cohesion (the
-        reference twins' choice).  A particle overlapping a wall by more than
+        reference twins' choice).  ``body``: the world's body forces beside gravity
+        (:class:`BodyForces`, default none).  A particle overlapping a wall by more than
         ``wall_overlap`` of its radius is refused as a placement error (a bed taken from a
         settled, loaded state may pass a larger tolerance).
         """
@@ -207,7 +209,7 @@ class ModelBuilder:
             raise ValueError(f"world {w}: velocities and spins must have shape {x.shape}")
         self.worlds.append(World(x, r, material, law, walls, (lo, hi),
                                  wall_law if wall_law is not None else wall_law_from(law),
-                                 v, s, label))
+                                 v, s, label, BodyForces() if body is None else body))
         return w
 
     def finalize(self) -> "Model":
@@ -231,7 +233,7 @@ class Model:
         laws = [w.law for w in worlds] + [w.wall_law for w in worlds] + \
             [wall.law for w in worlds for wall in w.walls if wall.law is not None]
         self.laws = laws
-        self.submodels = contact.select(laws, submodels)
+        self.submodels = contact.select(laws + [w.body for w in worlds], submodels)
         self.n_worlds = len(worlds)
         self.n_walls = max(len(w.walls) for w in worlds)
         counts = np.array([len(w.radii) for w in worlds], dtype=np.int64)
@@ -257,8 +259,11 @@ class Model:
     # contact parameters, as the kernels take them (the fields of
     # demwarp.contact's sub-models)
     def pair_law_values(self, w: int) -> dict:
+        """The particle-particle parameters of world ``w``, with its body forces."""
         world = self.worlds[w]
-        return _law_values(world.law, world.material, world.material, cohesion=True)
+        values = _law_values(world.law, world.material, world.material, cohesion=True)
+        values.update(air_drag=world.body.air_drag)
+        return values
 
     def wall_law_values(self, w: int, k: int) -> dict:
         world = self.worlds[w]
@@ -276,7 +281,7 @@ def _law_values(law: ContactLaw, a: Material, b: Material, cohesion: bool) -> di
                   beta=law.beta, restitution=law.restitution, mu_s=law.mu_s, mu_r=law.mu_r,
                   ced=law.ced if cohesion else 0.0, restitution_slope=law.restitution_slope,
                   rolling_damping=law.rolling_damping, cohesion_range=law.cohesion_range,
-                  air_drag=law.air_drag)
+                  air_drag=0.0)
     values.update(law.extra)
     return values
 

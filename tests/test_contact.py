@@ -9,7 +9,7 @@ import pytest
 import warp as wp
 
 from demwarp import contact, kernels
-from demwarp.materials import ContactLaw, Material, damping_beta, effective_youngs
+from demwarp.materials import BodyForces, ContactLaw, Material, damping_beta, effective_youngs
 from demwarp.model import ModelBuilder, Wall
 
 MAT = Material(5.0e6, 0.3, 1000.0)
@@ -76,7 +76,8 @@ def test_cdt_alone_matches_its_formula():
 
 def test_selection_follows_the_parameters():
     assert contact.select([ContactLaw(ced=1e4)]) == contact.base_model()
-    sel = contact.select([ContactLaw(), ContactLaw(rolling_damping=0.3, air_drag=1.0)])
+    sel = contact.select([ContactLaw(), ContactLaw(rolling_damping=0.3),
+                          BodyForces(air_drag=1.0)])
     assert sel["rolling"] == "cdt_epsd" and sel["body"] == "air_drag"
     assert sel["cohesion"] == "sjkr" and sel["damping"] == "restitution"
     with pytest.raises(ValueError, match="unknown rolling sub-model 'nope'"):

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 from scipy.optimize import brentq
 
-from demwarp.materials import (EXTENSIONS, ContactLaw, SizeDistribution, stable_time_step,
-                               time_step_limits, wall_law_from)
+from demwarp.materials import (EXTENSIONS, BodyForces, ContactLaw, SizeDistribution,
+                               stable_time_step, time_step_limits, wall_law_from)
 from demwarp.model import ModelBuilder, Wall
 from demwarp.simulation import Simulation
 from twins.validation import BIG_BOX, MAT, R, _single_sphere, resting_overlap
@@ -23,7 +23,9 @@ def test_null_values_are_the_base_model():
     wall = wall_law_from(law)
     assert (wall.mu_s, wall.mu_r, wall.ced, wall.cohesion) == (0.4, 0.1, 0.0, False)
     with pytest.raises(ValueError, match="air_drag"):
-        ContactLaw(air_drag=-1.0)
+        BodyForces(air_drag=-1.0)
+    with pytest.raises(TypeError):          # a body force, not a contact-law parameter
+        ContactLaw(air_drag=1.0)
 
 
 def test_wall_law_takes_wall_friction_and_wall_cohesion():
@@ -76,8 +78,8 @@ def test_air_drag_terminal_velocity():
     drag balances weight (0.5%)."""
     k = 300.0
     b = ModelBuilder()
-    b.add_world([[0, 0, 0.04]], [R], material=MAT, law=ContactLaw(air_drag=k),
-                box=BIG_BOX)
+    b.add_world([[0, 0, 0.04]], [R], material=MAT, law=ContactLaw(),
+                body=BodyForces(air_drag=k), box=BIG_BOX)
     sim = Simulation(b.finalize(), dt=1e-5)
     sim.run(0.1)  # 12 time constants m / drag
     v = -sim.velocities()[0, 2]

@@ -36,7 +36,8 @@ from pathlib import Path
 
 import numpy as np
 
-from demwarp.materials import EXTENSIONS, ContactLaw, Material, Parameter
+from demwarp.materials import (BODY_PARAMETERS, EXTENSIONS, BodyForces, ContactLaw, Material,
+                               Parameter)
 from demwarp.materials import PARAMETERS as ENGINE_PARAMETERS
 from demwarp.materials import (SizeDistribution, stable_time_step, time_step_limits,
                                wall_law_from)
@@ -92,6 +93,11 @@ class ParameterSet(dict):
     __setitem__ = __delitem__ = update = pop = popitem = clear = setdefault = _read_only
 
     @property
+    def body_forces(self) -> BodyForces:
+        """The body forces beside gravity (air drag) of the set."""
+        return BodyForces(**{k: self[k] for k in BODY_PARAMETERS if k in self})
+
+    @property
     def contact_law(self) -> ContactLaw:
         law = self.__dict__.get("_law")
         if law is None:
@@ -124,6 +130,11 @@ def parse_parameters(params=None, **overrides) -> ParameterSet:
 def contact_law(params: dict) -> ContactLaw:
     """The particle-particle law of a parameter set."""
     return parse_parameters(params).contact_law
+
+
+def body_forces(params: dict) -> BodyForces:
+    """The body forces beside gravity of a parameter set."""
+    return parse_parameters(params).body_forces
 
 
 def particle_sizes(preset: "Preset", params: dict) -> SizeDistribution:
@@ -413,7 +424,7 @@ def settle_until_rest(sim, threshold: float, time_limit: float, *, check_s: floa
 
 def pour_tube(counts, sizes: SizeDistribution, material: Material, laws, seeds, *,
               tube_radius: float, threshold: float, time_limit: float, dt=None,
-              device=None, check_s: float = 0.01, min_time: float = 0.05):
+              device=None, check_s: float = 0.01, min_time: float = 0.05, bodies=None):
     """Pour seeded random fills into vertical tubes on a floor (one world per entry of
     ``laws`` / ``seeds`` / ``counts``) and settle them until at rest.
 
@@ -421,7 +432,8 @@ def pour_tube(counts, sizes: SizeDistribution, material: Material, laws, seeds, 
     axis; walls use each law without cohesion.  Returns ``(sim, rest)``: the
     :class:`~demwarp.simulation.Simulation` (read the settled ``positions(w)``,
     ``velocities(w)``, ``radii(w)``, e.g. to cut a bed at a level and build a new model)
-    and the :class:`RestResult`."""
+    and the :class:`RestResult`.  ``bodies``: each world's :class:`BodyForces` (default
+    none)."""
     from demwarp.model import ModelBuilder, Wall
     from demwarp.simulation import Simulation
 
@@ -429,11 +441,12 @@ def pour_tube(counts, sizes: SizeDistribution, material: Material, laws, seeds, 
     n = len(laws)
     counts = [int(counts)] * n if np.ndim(counts) == 0 else [int(c) for c in counts]
     seeds = seed_list(seeds, n)
+    bodies = [BodyForces()] * n if bodies is None else list(bodies)
     b = ModelBuilder()
-    for law, seed, count in zip(laws, seeds, counts):
+    for law, body, seed, count in zip(laws, bodies, seeds, counts):
         x, r = tube_fill(count, sizes, np.random.default_rng(seed), tube_radius=tube_radius)
         top = float((x[:, 2] + r).max()) + 4.0 * float(r.max())
-        b.add_world(x, r, material=material, law=law, wall_law=wall_law_from(law),
+        b.add_world(x, r, material=material, law=law, wall_law=wall_law_from(law), body=body,
                     walls=[Wall.plane([0, 0, 0], [0, 0, 1], extent=2 * tube_radius,
                                       name="floor"),
                            Wall.cylinder([0, 0, 0], [0, 0, 1], tube_radius, top, name="tube")],

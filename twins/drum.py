@@ -431,7 +431,7 @@ def _pour_and_cut(sets, seeds, preset: DrumPreset, device):
         d = sizes.sample(pour_count(sizes), rng)
         x = loose_gas(d, rng)
         b.add_world(x, 0.5 * d, material=preset.material, law=common.contact_law(params),
-                    wall_law=common.wall_law(params),
+                    wall_law=common.wall_law(params), body=common.body_forces(params),
                     walls=drum_walls(0.0, margin=sizes.d_max), box=_sink_box())
     sim = Simulation(b.finalize(), dt=common.time_step_of(preset, sets[0]), device=device)
     rest = common.settle_until_rest(sim, preset.rest_energy(), preset.fill_max_s,
@@ -629,7 +629,7 @@ def run_drum_batch(parameter_sets, rpm=DEFAULT_RPM, preset="tiny", seeds=0, *, d
         x = tilt_bed(x, p.pretilt_deg)
         for v in speeds:
             b.add_world(x, r, material=p.material, law=common.contact_law(params),
-                        wall_law=common.wall_law(params),
+                        wall_law=common.wall_law(params), body=common.body_forces(params),
                         walls=drum_walls(v, margin=2.0 * float(r.max())), box=_sink_box(),
                         wall_overlap=0.25)  # a settled, loaded bed: its overlaps are real
     sim = Simulation(b.finalize(), dt=common.time_step_of(p, sets[0]), device=device)

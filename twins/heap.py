@@ -145,7 +145,8 @@ def build_heap_model(parameter_sets, preset: HeapPreset, seeds):
                  Wall.cylinder([0, 0, 0], [0, 0, 1], TUBE_RADIUS, length, name="tube")]
         half = TUBE_RADIUS + 0.04
         b.add_world(x, r, material=preset.material, law=common.contact_law(params),
-                    wall_law=common.wall_law(params), walls=walls,
+                    wall_law=common.wall_law(params), body=common.body_forces(params),
+                    walls=walls,
                     box=([-half, -half, -2.0 * d_max], [half, half, length + 0.05]),
                     label=f"heap seed {seed}")
         masses.append(float((preset.density * 4.0 / 3.0 * math.pi * r**3).sum()))
