@@ -10,6 +10,7 @@
                                 [--batch-size B]
     demwarp study anova TABLE.csv [--factor NAME=LOW,HIGH ...] [--response NAME ...]
                         [--model linear|2fi|quadratic] [--reduce ALPHA] [--json] [--out DIR]
+    demwarp study optimise DIR --target MEASURE=VALUE[:WEIGHT] ... [--confirm N]
     demwarp study analyze DIR
     demwarp study report DIR
     demwarp calibrate MEASURED [--twin T] [--preset P] [--free ...] [--out DIR] [--json]
@@ -216,6 +217,96 @@ def _study_run(args) -> int:
     return 0
 
 
+def _fitted_responses(source, factors, responses, model, reduce):
+    """Fitted response surfaces of a CSV run table or a study folder."""
+    from pathlib import Path
+
+    from . import response_surface as rs
+
+    if Path(source).is_dir():
+        if factors:
+            raise ValueError("--factor is for CSV run tables: a study folder has its coding")
+        _, names, low, high, table = rs.run_table_from_study(source, responses)
+    else:
+        coded, names, low, high, ys = rs.read_run_table(source, factors, responses)
+        table = {name: (coded, y) for name, y in ys.items()}
+    fits = []
+    for name, (coded, y) in table.items():
+        fit = rs.fit_response(coded, y, names, model=model, low=low, high=high, response=name)
+        fits.append(fit if reduce is None else rs.reduce_model(fit, reduce))
+    return fits
+
+
+def _study_optimise(args) -> int:
+    """``demwarp study optimise DIR --target MEASURE=VALUE[:WEIGHT] ... [--confirm N]``."""
+    import numpy as np
+
+    from . import response_surface as rs
+    from .designs import StudySpec
+
+    targets, weights = {}, {}
+    for item in args.target:
+        name, sep, rest = item.partition("=")
+        value, _, weight = rest.partition(":")
+        try:
+            targets[name] = float(value)
+            weights[name] = float(weight) if weight else 1.0
+        except ValueError:
+            raise ValueError(f"--target {item!r}: write MEASURE=VALUE or MEASURE=VALUE:WEIGHT") \
+                from None
+        if not sep:
+            raise ValueError(f"--target {item!r}: write MEASURE=VALUE or MEASURE=VALUE:WEIGHT")
+    if not targets:
+        raise ValueError("give at least one --target MEASURE=VALUE")
+    if args.confirm is not None and args.confirm < 1:
+        raise ValueError(f"--confirm must be >= 1, got {args.confirm}")
+    fits = {f.response: f for f in _fitted_responses(args.dir, {}, list(targets), args.model,
+                                                     args.reduce)}
+    solutions = rs.optimise(fits, targets, weights, n_solutions=args.solutions)
+    result = {"targets": targets, "weights": weights,
+              "solutions": [{k: (v.tolist() if hasattr(v, "tolist") else v)
+                             for k, v in s.items()} for s in solutions]}
+    if args.confirm:
+        from pathlib import Path
+
+        from twins import get_twin
+
+        spec = StudySpec.from_toml(Path(args.dir) / "study.toml")
+        twin = get_twin(spec.twin)
+        best = solutions[0]["actual"]
+        seeds = list(range(args.confirm))
+        records = twin.run_batch([best] * len(seeds), conditions=dict(spec.conditions) or None,
+                                 preset=args.preset or spec.preset, seeds=seeds,
+                                 device=args.device)
+        confirm = {}
+        for name, target in targets.items():
+            measure, _, cond = name.partition("@")
+            index = 0
+            if cond:
+                dim, value = cond.split("=")
+                index = [float(c) for c in spec.conditions[dim]].index(float(value))
+            values = np.array([float("nan") if twin.values(r, measure)[index] is None
+                               else twin.values(r, measure)[index] for r in records])
+            mean = float(np.nanmean(values))
+            confirm[name] = {"values": values.tolist(), "mean": mean,
+                             "std": float(np.nanstd(values, ddof=1)) if len(values) > 1 else 0.0,
+                             "relative_error_percent": 100 * abs(mean - target) / abs(target)}
+        result["confirmation"] = {"parameters": best, "seeds": seeds, "measures": confirm}
+    if args.json:
+        print(json.dumps(result))
+        return 0
+    for k, s in enumerate(solutions, 1):
+        setting = ", ".join(f"{n} {v:.4g}" for n, v in s["actual"].items())
+        pred = ", ".join(f"{n} {v:.4g} ({s['relative_error_percent'][n]:.2f} %)"
+                         for n, v in s["predicted"].items())
+        print(f"solution {k}: {setting}; predicted {pred}")
+    if args.confirm:
+        for name, c in result["confirmation"]["measures"].items():
+            print(f"confirmation of solution 1 ({args.confirm} seeds): {name} {c['mean']:.4g} "
+                  f"+- {c['std']:.2g}, relative error {c['relative_error_percent']:.2f} %")
+    return 0
+
+
 def _study_anova(args) -> int:
     from . import response_surface as rs
 
@@ -231,13 +322,7 @@ def _study_anova(args) -> int:
             raise ValueError(f"--factor {item!r}: LOW and HIGH must be numbers") from None
     if args.reduce is not None and not 0 < args.reduce < 1:
         raise ValueError(f"--reduce must lie in (0, 1), got {args.reduce}")
-    coded, names, low, high, responses = rs.read_run_table(args.source, factors,
-                                                           args.response)
-    fits = []
-    for name, y in responses.items():
-        fit = rs.fit_response(coded, y, names, model=args.model, low=low, high=high,
-                              response=name)
-        fits.append(fit if args.reduce is None else rs.reduce_model(fit, args.reduce))
+    fits = _fitted_responses(args.source, factors, args.response, args.model, args.reduce)
     if args.out:
         rs.write_anova(fits, args.out)
     if args.json:
@@ -281,7 +366,8 @@ def _study(argv) -> int:
         a.add_argument("dir")
     an = sub.add_parser("anova", help="response-surface ANOVA of a CSV run table "
                                       "(Design-Expert conventions)")
-    an.add_argument("source", help="a CSV run table: one column per factor and per response")
+    an.add_argument("source", help="a study folder of a response-surface design, or a CSV "
+                                   "run table (one column per factor and per response)")
     an.add_argument("--factor", action="append", default=[], metavar="NAME=LOW,HIGH",
                     help="a factor column and the actual values coded -1 and +1 (repeatable); "
                          "without any, the non-response columns are coded factors")
@@ -292,16 +378,28 @@ def _study(argv) -> int:
                     help="hierarchical backward elimination of terms with p > ALPHA")
     an.add_argument("--json", action="store_true")
     an.add_argument("--out", default=None, help="write anova.nc, report.md and figures/ here")
+    op = sub.add_parser("optimise", help="factor settings nearest to target values on the "
+                                         "fitted response surfaces of a study folder")
+    op.add_argument("dir")
+    op.add_argument("--target", action="append", default=[], metavar="MEASURE=VALUE[:WEIGHT]")
+    op.add_argument("--model", default="quadratic", choices=["linear", "2fi", "quadratic"])
+    op.add_argument("--reduce", type=float, default=None, metavar="ALPHA")
+    op.add_argument("--solutions", type=int, default=5)
+    op.add_argument("--confirm", type=int, default=None, metavar="N",
+                    help="simulate the best solution with N seeds and report the errors")
+    op.add_argument("--preset", default=None, help="preset of the confirmation runs")
+    op.add_argument("--device", default=None)
+    op.add_argument("--json", action="store_true")
     c = sub.add_parser("compare", help="first-order indices of a grid run against a "
                                        "space-filling run of the same ranges")
     c.add_argument("grid_dir")
     c.add_argument("space_dir")
     args = p.parse_args(argv)
-    if args.action == "anova":
+    if args.action in ("anova", "optimise"):
         try:
-            return _study_anova(args)
+            return (_study_anova if args.action == "anova" else _study_optimise)(args)
         except ValueError as e:
-            print(f"demwarp study anova: {e}", file=sys.stderr)
+            print(f"demwarp study {args.action}: {e}", file=sys.stderr)
             return 2
     if args.action == "compare":
         import xarray as xr

@@ -88,7 +88,14 @@ KNOWN_PARAMETERS: dict[str, dict[str, str]] = {
     name: {"units": p.unit, "long_name": p.meaning} for name, p in PARAMETERS.items()}
 
 TWINS = tuple(TWIN_REGISTRY)
-DESIGN_KINDS = ("full_factorial", "sobol", "latin_hypercube")
+DESIGN_KINDS = ("full_factorial", "sobol", "latin_hypercube", "plackett_burman",
+                "two_level_factorial", "central_composite", "box_behnken")
+RESPONSE_SURFACE_KINDS = DESIGN_KINDS[3:]
+"""Designs of :mod:`studies.response_surface`: each parameter's ``bounds`` are its levels
+coded -1 and +1; ``center`` centre points (for a central composite, a pair: among the
+factorial and among the axial runs), ``dummies`` (Plackett-Burman blank columns; they take
+no part in the runs), ``alpha`` and ``ccd`` (rotatable, face or inscribed) of a central
+composite; ``seed`` randomises the recorded run order."""
 
 #: Operating conditions each twin accepts in a study's ``conditions`` table.
 TWIN_CONDITIONS: dict[str, tuple[str, ...]] = {
@@ -316,7 +323,7 @@ def level_marginals(X: np.ndarray, names: Sequence[str], bounds: Mapping[str, Se
 
 _TOP_KEYS = {"name", "twin", "preset", "parameters", "design", "conditions", "seeds",
              "description"}
-_DESIGN_KEYS = {"kind", "n", "seed", "marginals"}
+_DESIGN_KEYS = {"kind", "n", "seed", "marginals", "center", "dummies", "alpha", "ccd"}
 MARGINALS = ("uniform", "levels")
 _PARAM_KEYS = {"name", "units", "bounds", "levels", "long_name"}
 
@@ -345,6 +352,7 @@ class StudySpec:
     design_seed: int = 0
     description: str = ""
     marginals: str = "uniform"
+    options: Mapping[str, Any] = dataclasses.field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name.strip():
@@ -383,6 +391,19 @@ class StudySpec:
             size = math.prod(len(p.levels) for p in params)
             if n is not None and n != size:
                 raise ValueError(f"design 'n' = {n} does not match the full factorial size {size}")
+            n = size
+        elif self.design in RESPONSE_SURFACE_KINDS:
+            missing = [p.name for p in params if p.bounds is None]
+            if missing:
+                raise ValueError(f"design {self.design!r} needs 'bounds' (the levels coded -1 "
+                                 f"and +1) for every parameter; missing for {missing}")
+            allowed = {"center", "dummies", "alpha", "ccd"}
+            bad = sorted(set(self.options) - allowed)
+            if bad:
+                raise ValueError(f"unknown design option(s) {bad} (allowed: {sorted(allowed)})")
+            size = len(self.response_surface_design().coded)
+            if n is not None and n != size:
+                raise ValueError(f"design 'n' = {n} does not match the {self.design} size {size}")
             n = size
         elif n is None:
             raise ValueError(f"design 'n' (number of samples) is required for design {self.design!r}")
@@ -461,10 +482,40 @@ class StudySpec:
         keys = list(self.conditions)
         return [dict(zip(keys, c)) for c in itertools.product(*self.conditions.values())]
 
+    def response_surface_design(self):
+        """The :class:`studies.response_surface.Design` of a response-surface kind."""
+        from . import response_surface as rs
+
+        if self.design not in RESPONSE_SURFACE_KINDS:
+            raise ValueError(f"design {self.design!r} is not a response-surface design")
+        factors = {p.name: p.bounds for p in self.parameters}
+        opt = dict(self.options)
+        seed = self.design_seed
+        try:
+            if self.design == "plackett_burman":
+                return rs.plackett_burman(factors, dummies=int(opt.get("dummies", 0)),
+                                          center=int(opt.get("center", 0)), seed=seed)
+            if self.design == "two_level_factorial":
+                return rs.two_level_factorial(factors, center=int(opt.get("center", 0)),
+                                              seed=seed)
+            if self.design == "box_behnken":
+                return rs.box_behnken(factors, center=int(opt.get("center", 3)), seed=seed)
+            center = opt.get("center", (4, 4))
+            center = (int(center), int(center)) if np.ndim(center) == 0 else tuple(center)
+            return rs.central_composite(factors, kind=opt.get("ccd", "rotatable"),
+                                        alpha=opt.get("alpha"), center=center, seed=seed)
+        except (TypeError, ValueError) as e:
+            raise ValueError(f"design {self.design!r}: {e}") from None
+
     def sample(self) -> tuple[np.ndarray, list[str]]:
-        """The design: ``(X, names)`` with ``X`` of shape ``(n_samples, d)``."""
+        """The design: ``(X, names)`` with ``X`` of shape ``(n_samples, d)`` (a
+        response-surface design in standard order, dummy columns left out)."""
         if self.design == "full_factorial":
             return full_factorial({p.name: p.levels for p in self.parameters})
+        if self.design in RESPONSE_SURFACE_KINDS:
+            d = self.response_surface_design()
+            keep = [j for j, n in enumerate(d.names) if n not in d.dummies]
+            return d.actual[:, keep], [d.names[j] for j in keep]
         fn = sobol if self.design == "sobol" else latin_hypercube
         X, names = fn(self.bounds, self.n_samples, self.design_seed)
         if self.marginals == "levels":
@@ -476,7 +527,10 @@ class StudySpec:
         design: dict[str, Any] = {"kind": self.design, "n": self.n_samples}
         if self.design != "full_factorial":
             design["seed"] = self.design_seed
+        if self.design in ("sobol", "latin_hypercube"):
             design["marginals"] = self.marginals
+        for k, v in self.options.items():
+            design[k] = list(v) if isinstance(v, (tuple, list)) else v
         d: dict[str, Any] = {"name": self.name, "twin": self.twin, "preset": self.preset}
         if self.description:
             d["description"] = self.description
@@ -524,7 +578,9 @@ class StudySpec:
                    parameters=tuple(params), design=design["kind"], n_samples=design.get("n"),
                    design_seed=design.get("seed", 0), conditions=conditions, seeds=seeds,
                    description=data.get("description", ""),
-                   marginals=design.get("marginals", "uniform"))
+                   marginals=design.get("marginals", "uniform"),
+                   options={k: design[k] for k in ("center", "dummies", "alpha", "ccd")
+                            if k in design})
 
     @classmethod
     def from_toml(cls, path: str | Path) -> "StudySpec":

@@ -639,3 +639,63 @@ def write_anova(fits: Sequence[ResponseFit], out_dir) -> list:
     (out / "report.md").write_text("\n".join(text))
     paths.append(out / "report.md")
     return paths
+
+
+def run_table_from_study(run_dir, responses: Sequence[str] | None = None):
+    """The run table of a study folder with a response-surface design: (names, low,
+    high, {response: (coded runs, values)}) from ``study.toml`` and ``results.nc``.
+    Samples whose status is not "ok" or whose value is missing are left out of that
+    response; a measure along a condition gives one response per condition value,
+    named ``measure@condition=value``."""
+    from pathlib import Path
+
+    import xarray as xr
+
+    from .designs import RESPONSE_SURFACE_KINDS, StudySpec
+
+    run = Path(run_dir)
+    if not (run / "results.nc").exists() or not (run / "study.toml").exists():
+        raise ValueError(f"{run} has no results.nc and study.toml: run the study first "
+                         f"(demwarp study run)")
+    spec = StudySpec.from_toml(run / "study.toml")
+    if spec.design not in RESPONSE_SURFACE_KINDS:
+        raise ValueError(f"{run} holds a {spec.design!r} design; an ANOVA needs one of "
+                         f"{', '.join(RESPONSE_SURFACE_KINDS)}")
+    names = [p.name for p in spec.parameters]
+    low = np.array([p.bounds[0] for p in spec.parameters])
+    high = np.array([p.bounds[1] for p in spec.parameters])
+    with xr.open_dataset(run / "results.nc") as ds:
+        ds = ds.load()
+    ok = ds["status"].values.astype(str) == "ok"
+    actual = np.column_stack([ds[n].values for n in names])
+    coded = (actual - (low + high) / 2) / ((high - low) / 2)
+    table = {}
+    for var in ds.data_vars:
+        da = ds[var]
+        if var in ("status", "message", "n_particles") or "sample" not in da.dims:
+            continue
+        if not np.issubdtype(da.dtype, np.number):
+            continue
+        extra = [d for d in da.dims if d != "sample"]
+        if len(extra) > 1:
+            continue
+        if not extra:
+            columns = {var: da.values}
+        else:
+            dim = extra[0]
+            columns = {f"{var}@{dim}={float(c):g}": da.sel({dim: c}).values
+                       for c in ds[dim].values} if dim in ds.coords else {}
+        for name, y in columns.items():
+            y = np.asarray(y, float)
+            use = ok & np.isfinite(y)
+            if use.sum() > 0 and np.ptp(y[use]) > 0:
+                table[name] = (coded[use], y[use])
+    if responses:
+        missing = [r for r in responses if r not in table]
+        if missing:
+            raise ValueError(f"no response {missing[0]!r} in {run}; responses: "
+                             f"{', '.join(table)}")
+        table = {r: table[r] for r in responses}
+    if not table:
+        raise ValueError(f"{run}: no response with usable values")
+    return spec, names, low, high, table

@@ -254,6 +254,14 @@ def check_study(spec: StudySpec, preset: str) -> None:
         if p.units != entry.unit:
             raise ValueError(f"parameter {p.name!r}: units {p.units!r}, but the {spec.twin} "
                              f"twin takes it in {entry.unit!r}")
+    X, names = spec.sample()
+    for j, name in enumerate(names):
+        for v in (float(X[:, j].min()), float(X[:, j].max())):
+            try:
+                PARAMETERS[name].check(v)
+            except ValueError as e:
+                raise ValueError(f"design {spec.design!r} puts a sample outside the allowed "
+                                 f"range: {e}") from None
 
 
 def _manifest(spec: StudySpec, preset: str, X, names, seeds) -> dict:

@@ -6,7 +6,7 @@ import os
 
 import numpy as np
 
-from twins.common import Condition, Twin
+from twins.common import Condition, Twin, parse_parameters
 
 LOG = os.environ.get("FAKE_TWIN_LOG")
 FAIL_MU_S = -1.0  # a sample with this mu_s raises (as a NaN in the engine would)
@@ -17,6 +17,7 @@ _batches = [0]
 def run_fake_batch(parameter_sets, *, conditions=None, preset="tiny", seeds=0, device=None,
                    progress=None):
     rpm = (conditions or {}).get("rpm")
+    parameter_sets = [parse_parameters(p) for p in parameter_sets]   # as a real twin does
     _batches[0] += 1
     if INTERRUPT_AFTER is not None and _batches[0] > INTERRUPT_AFTER:
         raise KeyboardInterrupt("killed")
@@ -53,4 +54,4 @@ def flatten(rec: dict) -> dict:
 TWIN = Twin(name="drum", instrument="fake drum", presets={"tiny": None, "paper": None},
             measures={"angle_deg": "deg"},
             condition=Condition("rpm", "rpm", "drum speed"), run_batch=run_fake_batch,
-            flatten=flatten, values=lambda rec, name: rec[name], cli=None)
+            flatten=flatten, values=lambda rec, name: list(np.atleast_1d(rec[name])), cli=None)

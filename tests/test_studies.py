@@ -136,6 +136,44 @@ def test_study_run_errors_are_one_line(fake, tmp_path, capsys):
     assert not (tmp_path / "o").exists()
 
 
+def test_response_surface_study_anova_and_optimise(fake, tmp_path, capsys):
+    import json
+
+    from studies.cli import main
+
+    d = {"name": "bbd", "twin": "drum", "preset": "tiny", "seeds": [0, 1],
+         "design": {"kind": "box_behnken", "center": 3, "seed": 5},
+         "conditions": {"rpm": [10.0, 30.0]},
+         "parameters": [{"name": "mu_r", "bounds": [0.05, 0.3]},
+                        {"name": "mu_s", "bounds": [0.2, 0.8]},
+                        {"name": "ced", "bounds": [0.0, 2e4]}]}
+    s = designs.StudySpec.from_dict(d)
+    assert s.n_samples == 15 and "center = 3" in s.to_toml()
+    path = runner.run_study(s, tmp_path / "run", batch_size=8, progress=False)
+    assert xr.open_dataset(path).sizes["sample"] == 30
+    assert main(["study", "anova", str(tmp_path / "run"), "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)["responses"]
+    # the fake twin's angle: 20 + 30 mu_r + 1e-4 ced + 2 sin(mu_s) + 0.01 seed
+    fit = out["angle_deg"]
+    assert fit["actual_coefficients"]["mu_r"] == pytest.approx(30.0, rel=1e-6)
+    assert fit["actual_coefficients"]["ced"] == pytest.approx(1e-4, rel=1e-6)
+    assert fit["r2"] > 0.999 and "angle_by_rpm_deg@rpm=30" in out
+    assert main(["study", "optimise", str(tmp_path / "run"), "--target", "angle_deg=30",
+                 "--confirm", "2", "--json"]) == 0
+    res = json.loads(capsys.readouterr().out)
+    best = res["solutions"][0]
+    assert best["relative_error_percent"]["angle_deg"] < 0.01
+    conf = res["confirmation"]["measures"]["angle_deg"]
+    assert conf["relative_error_percent"] < 0.1 and len(conf["values"]) == 2
+    assert main(["study", "optimise", str(tmp_path / "run"), "--target", "angle_deg"]) == 2
+    assert "MEASURE=VALUE" in capsys.readouterr().err
+    bad = dict(d, parameters=[{"name": "restitution", "bounds": [0.5, 0.95]},
+                              {"name": "mu_s", "bounds": [0.2, 0.8]}],
+               design={"kind": "central_composite", "center": [2, 2]})
+    with pytest.raises(ValueError, match=r"outside the allowed range: restitution must be in"):
+        runner.run_study(designs.StudySpec.from_dict(bad), tmp_path / "ccd", progress=False)
+
+
 def test_failed_sample_is_recorded_and_the_study_goes_on(fake, tmp_path, monkeypatch):
     s = spec(n=16)
     X, names = s.sample()
