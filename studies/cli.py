@@ -464,6 +464,8 @@ def _discrepancy_parser(action: str) -> argparse.ArgumentParser:
     p.add_argument("--out", default=None, help="output folder (default runs/ACTION-NAME); "
                                                "simulations are cached there")
     p.add_argument("--json", action="store_true")
+    p.add_argument("--allow-psd-anywhere", action="store_true",
+                   help="read a psd_csv that lies outside the data file's folder")
     if action == "diagnose":
         p.add_argument("--holdout", nargs="*", default=None, metavar="COND=VALUE",
                        help="held-out conditions, e.g. rpm=60 (default: the highest of "
@@ -481,7 +483,13 @@ def _discrepancy(action: str, argv) -> int:
 
     args = _discrepancy_parser(action).parse_args(argv)
     try:
-        m = read_measured(args.measured)
+        for name in ("n_rep", "n_probe"):
+            if getattr(args, name) < 1:
+                raise ValueError(f"--{name.replace('_', '-')} must be >= 1, got "
+                                 f"{getattr(args, name)}")
+        if args.n_design is not None and args.n_design < 1:
+            raise ValueError(f"--n-design must be >= 1, got {args.n_design}")
+        m = read_measured(args.measured, allow_outside=args.allow_psd_anywhere)
         if args.twin:
             m = m.select(np.isin(m.instrument, args.twin))
         if args.series is not None:
@@ -493,8 +501,13 @@ def _discrepancy(action: str, argv) -> int:
             preset = dict(item.split("=", 1) for item in preset.split(","))
         fixed = dict(discrepancy.DEFAULT_FIXED)
         for item in args.fixed:
-            k, _, v = item.partition("=")
-            fixed[k] = float(v)
+            k, sep, v = item.partition("=")
+            if not sep:
+                raise ValueError(f"--fixed {item!r}: write NAME=VALUE, e.g. ced=5000")
+            try:
+                fixed[k] = float(v)
+            except ValueError:
+                raise ValueError(f"--fixed {item!r}: {v!r} is not a number") from None
         out = Path(args.out or Path("runs") / f"{action}-{Path(args.measured).stem}")
         log = (lambda msg: print(msg, file=sys.stderr, flush=True))
         fwd = discrepancy.TwinForward(m, preset, fixed=fixed, device=args.device, cache=out,

@@ -19,7 +19,14 @@ column             meaning
                    (kg/s to g/s, rad to deg)
 ``series``         optional label of a measurement series (two series that
                    disagree are reported, never averaged silently)
+``notes``          optional free text (any other key is refused)
 =================  ===========================================================
+
+Values must be plausible for their unit (:data:`PLAUSIBLE`: an angle in 0-90 deg, so a
+wrong unit is caught), uncertainties between 1e-6 and 1 of that range, and one row per
+measure, condition and series (a repeated or conflicting row is refused, naming both).
+A ``psd_csv`` must lie in the data file's folder unless reading allows otherwise
+(``allow_outside``; ``--allow-psd-anywhere``); file contents are never echoed.
 
 Material facts (all optional): ``density_kg_m3``; the size distribution, either as
 ``psd_csv``, a particle-size file (one diameter per row, column ``xFmax`` in micrometres as
@@ -65,6 +72,13 @@ OPTIONAL_CONDITIONS = {t.condition.name for t in TWINS.values()
 _ALIASES = {"kg/m3": "kg m-3", "kg/m^3": "kg m-3", "kg.m-3": "kg m-3", "degree": "deg", "degrees": "deg", "\u00b0": "deg", "g/s": "g s-1",
             "g.s-1": "g s-1", "kg/s": "kg s-1", "px (800 px drum diameter)": "px800", "radian": "rad", "radians": "rad"}
 _CONVERT = {("kg s-1", "g s-1"): 1000.0, ("rad", "deg"): 180.0 / math.pi, ("m", "mm"): 1e3}
+PLAUSIBLE = {"deg": (0.0, 90.0), "mm": (0.0, 1000.0), "g": (0.0, 1.0e5), "g s-1": (0.0, 1.0e5),
+             "kg m-3": (1.0, 2.0e4), "px800": (0.0, 800.0)}
+"""Range a measured value must lie in, by canonical unit (an angle above 90 deg, or one
+that a wrong unit turned into thousands of degrees, is refused).  The uncertainty must
+lie between 1e-6 and 1 of the range's width."""
+ROW_KEYS = {"instrument", "measure", "value", "uncertainty", "units", "series", "notes"}
+"""The keys of an observation beside the condition columns; ``notes`` is free text."""
 CONDITION_COLUMNS = tuple(TWINS[n].condition.name for n in sorted(TWINS) if TWINS[n].condition)
 
 
@@ -186,6 +200,14 @@ def _check_row(where: str, row: dict) -> dict:
             raise ValueError(f"{where}: units {given!r} do not fit {meas!r} (expected "
                              f"{unit!r})")
         value, sigma = value * factor, sigma * factor
+    lo, hi = PLAUSIBLE[unit]
+    if not lo <= value <= hi:
+        raise ValueError(f"{where}: {meas} = {value:g} {unit} is outside the plausible "
+                         f"range {lo:g}-{hi:g} {unit}" + (f" (given in {given!r})" if u != unit
+                                                          else ""))
+    if not 1e-6 * (hi - lo) <= sigma <= hi - lo:
+        raise ValueError(f"{where}: uncertainty {sigma:g} {unit} of {meas} is implausible: "
+                         f"it must lie between {1e-6 * (hi - lo):g} and {hi - lo:g} {unit}")
     return dict(instrument=inst, measure=meas, condition=cond if math.isfinite(cval) else "",
                 condition_value=cval,
                 value=value, uncertainty=sigma, units=unit,
@@ -202,7 +224,7 @@ def _num(where, name, raw) -> float:
     return x
 
 
-def _material(where: str, facts: dict, base: Path | None) -> dict:
+def _material(where: str, facts: dict, base: Path | None, allow_outside: bool = False) -> dict:
     out = {}
     for k, v in facts.items():
         if k in ("density_kg_m3", "d43_mm"):
@@ -229,6 +251,10 @@ def _material(where: str, facts: dict, base: Path | None) -> dict:
         path = Path(out["psd_csv"])
         if not path.is_absolute() and base is not None:
             path = base / path
+        if base is not None and not allow_outside and \
+                not path.resolve().is_relative_to(base.resolve()):
+            raise ValueError(f"{where}: psd_csv {out['psd_csv']!r} lies outside the data "
+                             f"file's folder; move it there (or allow it explicitly)")
         out["psd_diameters_m"] = read_psd(path)
     return out
 
@@ -250,8 +276,7 @@ def read_psd(path) -> np.ndarray:
                 bad = int(np.argmax(d <= 0))
                 raise ValueError(f"{path} row {bad + 2}: {col} must be > 0, got {d[bad]!r}")
             return d * scale
-    raise ValueError(f"{path}: needs a column xFmax, diameter_um or diameter_mm; has "
-                     f"{', '.join(rows[0])}")
+    raise ValueError(f"{path}: needs a column xFmax, diameter_um or diameter_mm")
 
 
 def d43_of(diameters) -> float:
@@ -275,15 +300,32 @@ def psd_classes(diameters, n: int = 8):
 def _from_rows(rows: list[tuple[str, dict]], material: dict, source: str) -> Measured:
     if not rows:
         raise ValueError(f"{source}: no observations")
+    allowed = ROW_KEYS | set(CONDITION_COLUMNS) | {"condition", "condition_value"}  # netCDF
+    for where, r in rows:
+        unknown = sorted(k for k in r if k not in allowed and r[k] not in (None, ""))
+        if unknown:
+            raise ValueError(f"{where}: unknown key {unknown[0]!r} (the keys are "
+                             f"{', '.join(sorted(allowed))}; free text goes in 'notes')")
     checked = [_check_row(where, r) for where, r in rows]
+    seen = {}
+    for (where, _), c in zip(rows, checked):
+        key = (c["instrument"], c["measure"], c["condition"], c["condition_value"], c["series"])
+        if key in seen:
+            first_where, first = seen[key]
+            kind = "repeats" if first["value"] == c["value"] else "conflicts with"
+            raise ValueError(f"{where} {kind} {first_where} (the same measure, condition and "
+                             f"series); give one row per condition and series, the spread of "
+                             f"repeats as its uncertainty")
+        seen[key] = (where, c)
     arrays = {k: np.array([c[k] for c in checked]) for k in _ARRAYS}
     for k in ("condition_value", "value", "uncertainty"):
         arrays[k] = arrays[k].astype(float)
     return Measured(**arrays, material=material, source=source)
 
 
-def read_measured(path) -> Measured:
-    """Read a measured-data file (``.csv``, ``.toml`` or ``.nc``; see the module doc)."""
+def read_measured(path, *, allow_outside: bool = False) -> Measured:
+    """Read a measured-data file (``.csv``, ``.toml`` or ``.nc``; see the module doc).
+    A ``psd_csv`` it names must lie in the file's folder unless ``allow_outside``."""
     path = Path(path)
     if not path.exists():
         raise ValueError(f"measured-data file {str(path)!r} does not exist")
@@ -307,7 +349,8 @@ def read_measured(path) -> Measured:
         if missing:
             raise ValueError(f"{path}: header lacks {', '.join(sorted(missing))}")
         rows = [(f"{path} line {lines[i + 1][0]}", r) for i, r in enumerate(reader)]
-        return _from_rows(rows, _material(f"{path} material", facts, path.parent), str(path))
+        return _from_rows(rows, _material(f"{path} material", facts, path.parent, allow_outside),
+                          str(path))
     if suffix == ".toml":
         try:
             doc = tomllib.loads(path.read_text())
@@ -319,11 +362,15 @@ def read_measured(path) -> Measured:
         obs = doc.get("observation", [])
         rows = [(f"{path} observation {i + 1}", r) for i, r in enumerate(obs)]
         return _from_rows(rows, _material(f"{path} [material]", doc.get("material", {}),
-                                          path.parent), str(path))
+                                          path.parent, allow_outside), str(path))
     if suffix in (".nc", ".netcdf"):
         import xarray as xr
 
-        with xr.open_dataset(path) as ds:
+        try:
+            ds = xr.open_dataset(path)
+        except Exception as e:  # noqa: BLE001 - any unreadable file gets one message
+            raise ValueError(f"{path}: not a readable netCDF file ({type(e).__name__})") from None
+        with ds:
             for var in ("value", "uncertainty", "units", "instrument", "measure"):
                 if var not in ds:
                     raise ValueError(f"{path}: variable {var!r} is missing")
@@ -337,7 +384,8 @@ def read_measured(path) -> Measured:
                 rows.append((f"{path} obs {i}", r))
             facts = {k[len("material_"):]: v for k, v in ds.attrs.items()
                      if k.startswith("material_") and not k.endswith("psd_diameters_m")}
-        return _from_rows(rows, _material(f"{path} attributes", facts, path.parent), str(path))
+        return _from_rows(rows, _material(f"{path} attributes", facts, path.parent,
+                                          allow_outside), str(path))
     raise ValueError(f"{path}: unknown measured-data format {suffix!r} (use .csv, .toml "
                      "or .nc)")
 

@@ -65,3 +65,50 @@ def test_bad_files(tmp_path):
     p.write_text("x")
     with pytest.raises(ValueError, match="unknown measured-data format"):
         read_measured(p)
+
+
+@pytest.mark.parametrize("row,message", [
+    ("drum,dynamic_angle_deg,10,,540,0.5,deg", "outside the plausible range 0-90 deg"),
+    ("drum,dynamic_angle_deg,10,,-3,0.5,deg", "outside the plausible range"),
+    ("drum,dynamic_angle_deg,10,,54.9,0.1,rad", "(given in 'rad')"),
+    ("drum,dynamic_angle_deg,10,,37,1e-30,deg", "uncertainty 1e-30 deg"),
+    ("drum,dynamic_angle_deg,10,,37,1e30,deg", "is implausible"),
+])
+def test_implausible_values_are_refused(tmp_path, row, message):
+    p = tmp_path / "m.csv"
+    p.write_text("instrument,measure,rpm,orifice_mm,value,uncertainty,units\n" + row + "\n")
+    with pytest.raises(ValueError, match=re_escape(message)):
+        read_measured(p)
+
+
+def re_escape(text):
+    import re
+
+    return re.escape(text)
+
+
+def test_duplicates_unknown_keys_and_foreign_files_are_refused(tmp_path):
+    head = "instrument,measure,rpm,orifice_mm,value,uncertainty,units,series\n"
+    p = tmp_path / "m.csv"
+    p.write_text(head + "drum,dynamic_angle_deg,10,,37,0.5,deg,a\n"
+                        "drum,dynamic_angle_deg,10,,39,0.5,deg,a\n")
+    with pytest.raises(ValueError, match="line 3 conflicts with .*line 2"):
+        read_measured(p)
+    p.write_text(head.replace("series", "seires") + "drum,dynamic_angle_deg,10,,37,0.5,deg,a\n")
+    with pytest.raises(ValueError, match="unknown key 'seires'.*'notes'"):
+        read_measured(p)
+    p.write_text(head.replace("series", "notes") + "drum,dynamic_angle_deg,10,,37,0.5,deg,x\n")
+    assert len(read_measured(p)) == 1                     # notes is free text
+    secret = tmp_path.parent / "outside.csv"
+    secret.write_text("root:x:0:0\ndaemon:x:1:1\n")
+    p.write_text(f"# psd_csv = {secret}\n" + head + "drum,dynamic_angle_deg,10,,37,0.5,deg,a\n")
+    with pytest.raises(ValueError, match="outside the data file's folder") as err:
+        read_measured(p)
+    assert "root:x" not in str(err.value)
+    with pytest.raises(ValueError) as err:                # allowed, but never echoed
+        read_measured(p, allow_outside=True)
+    assert "root:x" not in str(err.value) and "xFmax" in str(err.value)
+    fake = tmp_path / "m.nc"
+    fake.write_text("this is text\n")
+    with pytest.raises(ValueError, match="m.nc: not a readable netCDF file"):
+        read_measured(fake)

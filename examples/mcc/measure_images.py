@@ -94,7 +94,7 @@ def main(argv=None):
         angle, sigma = angle_with_variants(data / name)
         lines += ["[[observation]]", 'instrument = "drum"', 'measure = "dynamic_angle_deg"',
                   f"rpm = {rpm}", f"value = {angle:.3f}", f"uncertainty = {sigma:.3f}",
-                  'units = "deg"', f'series = "{series}"', f'image = "{name}"', ""]
+                  'units = "deg"', f'series = "{series}"', f'notes = "image {name}"', ""]
         print(f"{name:40s} {series:12s} {rpm:3d} rpm  {angle:6.2f} +- {sigma:.2f} deg")
     out = Path(a.out) / "mcc_drum.toml"
     out.write_text("\n".join(lines))
