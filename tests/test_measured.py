@@ -46,6 +46,11 @@ def test_toml_form_with_size_classes(tmp_path):
     ("drum,dynamic_angle_deg,,,37.9,0.5,deg,", "needs its condition 'rpm'"),
     ("drum,dynamic_angle_deg,10,,37.9,0.5,m/s,", "units 'm/s' do not fit"),
     ("drum,dynamic_angle_deg,10,,abc,0.5,deg,", "value 'abc' is not a number"),
+    ("drum,dynamic_angle_deg,10,,540,0.5,deg,", "outside the plausible range 0-90 deg"),
+    ("drum,dynamic_angle_deg,10,,-3,0.5,deg,", "outside the plausible range"),
+    ("drum,dynamic_angle_deg,10,,54.9,0.1,rad,", "3145.54 deg is outside .* given in 'rad'"),
+    ("drum,dynamic_angle_deg,10,,37,1e-30,deg,", "uncertainty 1e-30 deg"),
+    ("drum,dynamic_angle_deg,10,,37,1e30,deg,", "is implausible"),
 ])
 def test_bad_rows_are_named(tmp_path, row, message):
     p = tmp_path / "bad.csv"
@@ -65,26 +70,6 @@ def test_bad_files(tmp_path):
     p.write_text("x")
     with pytest.raises(ValueError, match="unknown measured-data format"):
         read_measured(p)
-
-
-@pytest.mark.parametrize("row,message", [
-    ("drum,dynamic_angle_deg,10,,540,0.5,deg", "outside the plausible range 0-90 deg"),
-    ("drum,dynamic_angle_deg,10,,-3,0.5,deg", "outside the plausible range"),
-    ("drum,dynamic_angle_deg,10,,54.9,0.1,rad", "(given in 'rad')"),
-    ("drum,dynamic_angle_deg,10,,37,1e-30,deg", "uncertainty 1e-30 deg"),
-    ("drum,dynamic_angle_deg,10,,37,1e30,deg", "is implausible"),
-])
-def test_implausible_values_are_refused(tmp_path, row, message):
-    p = tmp_path / "m.csv"
-    p.write_text("instrument,measure,rpm,orifice_mm,value,uncertainty,units\n" + row + "\n")
-    with pytest.raises(ValueError, match=re_escape(message)):
-        read_measured(p)
-
-
-def re_escape(text):
-    import re
-
-    return re.escape(text)
 
 
 def test_duplicates_unknown_keys_and_foreign_files_are_refused(tmp_path):
