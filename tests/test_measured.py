@@ -48,7 +48,7 @@ def test_toml_form_with_size_classes(tmp_path):
     ("drum,dynamic_angle_deg,10,,abc,0.5,deg,", "value 'abc' is not a number"),
     ("drum,dynamic_angle_deg,10,,540,0.5,deg,", "outside the plausible range 0-90 deg"),
     ("drum,dynamic_angle_deg,10,,-3,0.5,deg,", "outside the plausible range"),
-    ("drum,dynamic_angle_deg,10,,54.9,0.1,rad,", "3145.54 deg is outside .* given in 'rad'"),
+    ("drum,dynamic_angle_deg,10,,54.9,0.1,rad,", "3145.54 deg is outside .*given in 'rad'"),
     ("drum,dynamic_angle_deg,10,,37,1e-30,deg,", "uncertainty 1e-30 deg"),
     ("drum,dynamic_angle_deg,10,,37,1e30,deg,", "is implausible"),
 ])
