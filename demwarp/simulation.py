@@ -230,6 +230,7 @@ class Solver:
         self.reach = 0.0 if reach is None else \
             max(w.law.value(reach) for w in model.worlds) * 0.5 * r_max
         self.force_kernel, self.Parameters = kernels.contact_kernel(precision, model.submodels)
+        self.fields = contact.fields_of(model.submodels)
         self.capacity = _neighbor_capacity(r_min, r_max, self.skin + self.reach)
         self._setup_parameters()
         self._setup_world_offsets()
@@ -283,7 +284,7 @@ class Solver:
         """The parameter struct of one pair type, from the Model's values (by field)."""
         params = self.Parameters()
         S = self.kern.scalar
-        for name in contact.fields_of(self.model.submodels):
+        for name in self.fields:
             if name not in values:
                 raise ValueError(f"contact sub-models {self.model.submodels} need parameter "
                                  f"{name!r}, which the contact law does not give")

@@ -173,11 +173,8 @@ def _study_run(args) -> int:
     specs = study_specs(args.name, args.twin, args.preset)
     out = Path(args.out or Path("runs") / args.name)
     for spec in specs.values():
-        check_study(spec, args.preset or spec.preset)
-    if args.limit is not None and args.limit < 1:
-        raise ValueError(f"--limit must be >= 1, got {args.limit}")
-    if args.batch_size is not None and args.batch_size < 1:
-        raise ValueError(f"--batch-size must be >= 1, got {args.batch_size}")
+        check_study(spec, args.preset or spec.preset, limit=args.limit,
+                    batch_size=args.batch_size)
     scheduler, cluster = args.scheduler, None
     device = args.device
     if args.slurm and not scheduler:

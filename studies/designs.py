@@ -99,7 +99,7 @@ composite; ``seed`` randomises the recorded run order."""
 
 #: Operating conditions each twin accepts in a study's ``conditions`` table.
 TWIN_CONDITIONS: dict[str, tuple[str, ...]] = {
-    name: () if twin.condition is None else (twin.condition.name,)
+    name: () if twin.condition is None else (twin.condition_name,)
     for name, twin in TWIN_REGISTRY.items()}
 
 

@@ -64,7 +64,7 @@ import numpy as np
 from twins import TWINS
 
 # instrument -> measure -> (canonical units, condition name or None), from the twins
-MEASURES = {name: {m: (unit, None if twin.condition is None else twin.condition.name)
+MEASURES = {name: {m: (unit, twin.condition_name)
                    for m, unit in twin.measures.items()}
             for name, twin in sorted(TWINS.items())}
 OPTIONAL_CONDITIONS = {t.condition.name for t in TWINS.values()
@@ -79,7 +79,7 @@ that a wrong unit turned into thousands of degrees, is refused).  The uncertaint
 lie between 1e-6 and 1 of the range's width."""
 ROW_KEYS = {"instrument", "measure", "value", "uncertainty", "units", "series", "notes"}
 """The keys of an observation beside the condition columns; ``notes`` is free text."""
-CONDITION_COLUMNS = tuple(TWINS[n].condition.name for n in sorted(TWINS) if TWINS[n].condition)
+CONDITION_COLUMNS = tuple(TWINS[n].condition_name for n in sorted(TWINS) if TWINS[n].condition)
 
 
 @dataclass

@@ -73,10 +73,6 @@ def sample_table(spec: StudySpec, limit: int | None = None):
     return Xs, list(names), ss
 
 
-def _condition_name(twin: Twin) -> str | None:
-    return None if twin.condition is None else twin.condition.name
-
-
 def _records_to_dataset(records, idx, X, names, seeds, twin: Twin, conditions) -> xr.Dataset:
     """One batch's records as a Dataset along ``sample`` (index ``idx``)."""
     flat = [twin.flatten(rec) if rec.get("status") != "failed" else {} for rec in records]
@@ -109,7 +105,7 @@ def _records_to_dataset(records, idx, X, names, seeds, twin: Twin, conditions) -
               "seed": ("sample", np.asarray(seeds, np.int64))}
     for k, name in enumerate(names):
         coords[name] = ("sample", np.asarray(X[:, k], float))
-    cond = _condition_name(twin)
+    cond = twin.condition_name
     if cond and conditions.get(cond) is not None:
         coords[cond] = (cond, np.asarray(conditions[cond], float))
     return xr.Dataset(data, coords=coords)
@@ -186,7 +182,7 @@ def run_batch(twin: str, preset: str, idx, X, names, seeds, conditions: dict,
     device = worker_device(device)
     model = get_twin(twin)
     sets = [dict(zip(names, map(float, row))) for row in X]
-    cond = _condition_name(model)
+    cond = model.condition_name
     given = {cond: conditions[cond]} if cond and conditions.get(cond) is not None else None
 
     def fn(sets, *, preset, seeds, device):
@@ -235,10 +231,16 @@ def _design_hash(X: np.ndarray, names, seeds) -> str:
     return h.hexdigest()
 
 
-def check_study(spec: StudySpec, preset: str) -> None:
+def check_study(spec: StudySpec, preset: str, *, limit: int | None = None,
+                batch_size: int | None = None) -> None:
     """Refuse, before anything runs, a study its twin cannot run: an unknown preset, a
     parameter the catalogue does not know or in other units, bounds or levels outside
-    the catalogue's range (the study's own checks refuse another twin's conditions)."""
+    the catalogue's range (the study's own checks refuse another twin's conditions), a
+    ``limit`` or ``batch_size`` below 1."""
+    if limit is not None and limit < 1:
+        raise ValueError(f"--limit must be >= 1, got {limit!r}")
+    if batch_size is not None and (isinstance(batch_size, bool) or int(batch_size) < 1):
+        raise ValueError(f"--batch-size must be >= 1, got {batch_size!r}")
     twin = get_twin(spec.twin)
     twin.get_preset(preset)
     for p in spec.parameters:
@@ -327,11 +329,7 @@ def run_study(spec: StudySpec, out_dir, *, preset: str | None = None, device: st
     beyond ``limit``."""
     out = Path(out_dir)
     preset = preset or spec.preset
-    check_study(spec, preset)
-    if limit is not None and limit < 1:
-        raise ValueError(f"--limit must be >= 1, got {limit!r}")
-    if batch_size is not None and (isinstance(batch_size, bool) or int(batch_size) < 1):
-        raise ValueError(f"--batch-size must be >= 1, got {batch_size!r}")
+    check_study(spec, preset, limit=limit, batch_size=batch_size)
     if device != PER_WORKER_GPU:
         resolve_device(device)
     size = int(default_batch_size(device) if batch_size is None else batch_size)
@@ -360,32 +358,35 @@ def run_study(spec: StudySpec, out_dir, *, preset: str | None = None, device: st
 
     t0 = time.perf_counter()
     bar = _progress(n, n - len(missing), progress)
+    def keep(ds, chunk):
+        _write_atomic(ds, path_of(chunk))
+        done.update((i, path_of(chunk)) for i in chunk)
+        bar.update(ds.sizes["sample"])
+
     if scheduler is None:
         for chunk in chunks:
-            ds = run_batch(*args_of(chunk))
-            _write_atomic(ds, path_of(chunk))
-            bar.update(ds.sizes["sample"])
+            keep(run_batch(*args_of(chunk)), chunk)
     else:
         from dask.distributed import Client, as_completed
 
         client = scheduler if isinstance(scheduler, Client) else Client(scheduler)
         futures = {client.submit(run_batch, *args_of(c), pure=False): c for c in chunks}
         for fut in as_completed(futures):
-            ds = fut.result()
-            _write_atomic(ds, path_of(futures[fut]))
-            bar.update(ds.sizes["sample"])
+            keep(fut.result(), futures[fut])
         if client is not scheduler:
             client.close()
     bar.close()
     return merge_batches(spec, out, preset, X_all, names, seeds_all,
-                         time.perf_counter() - t0)
+                         time.perf_counter() - t0, done)
 
 
 def merge_batches(spec: StudySpec, out: Path, preset: str, X, names, seeds,
-                  wall_s: float) -> Path:
+                  wall_s: float, done: dict | None = None) -> Path:
     """``results.nc``: every sample of the design (rows of ``X``), those of the batch
-    files with their values and status, the others with status ``not run``."""
-    done = _finished_samples(sorted((out / "batches").glob("*.nc")))
+    files (``done``: sample index -> batch file; None: read the folder) with their
+    values and status, the others with status ``not run``."""
+    if done is None:
+        done = _finished_samples(sorted((out / "batches").glob("*.nc")))
     parts = []
     devices = set()
     total = 0.0

@@ -524,6 +524,10 @@ class Twin:
     values: object
     cli: object
 
+    @property
+    def condition_name(self) -> str | None:
+        return None if self.condition is None else self.condition.name
+
     def get_preset(self, name) -> Preset:
         return get_preset(self.presets, name, self.instrument)
 
