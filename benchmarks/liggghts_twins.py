@@ -1,7 +1,8 @@
 """GranuHeap and GranuFlow twins against LIGGGHTS 3.8 on the same problem.
 
-    python benchmarks/liggghts_twins.py [--case heap|flow|both] [--heap-preset tiny]
-        [--flow-preset tiny] [--seeds 0 1 2] [--flow-seeds 0 1 2] [--orifices 18 24]
+    python benchmarks/liggghts_twins.py [--case heap|flow|both|funnel|all]
+        [--heap-preset tiny] [--flow-preset tiny] [--funnel-preset tiny] [--seeds 0 1 2]
+        [--flow-seeds 0 1 2] [--funnel-seeds 0 1 2 3] [--orifices 18 24]
         [--json FILE] [--keep DIR]
 
 Protocol (both cases): the demwarp twin runs exactly as its API does
@@ -26,6 +27,13 @@ faceting) differs.  Seeds give different fills, so each seed is a paired compari
   for one window, two windows after the opening) is applied to the LIGGGHTS record too
   (:func:`twins.liggghts.orifice_discharge_from_state`).
 
+* funnel (:mod:`twins.funnel`, ISO 4324 after Xie 2021): the state is copied at the step
+  the steel gate starts to slide (:func:`capture_at_first_motion`); LIGGGHTS slides a
+  mesh gate the same way (``fix move/mesh``), runs to the twin's end of discharge and
+  then tests for rest every ``check_s``
+  (:func:`twins.liggghts.funnel_discharge_from_state`); walls are steel (type 2) in both
+  codes; both final states go through :func:`twins.funnel.heap_measures`.
+
 Run at most one of these at a time on a shared 2-core machine: the demwarp twin and
 LIGGGHTS (serial) run one after the other, never together.
 """
@@ -45,7 +53,7 @@ import numpy as np
 
 from twins import liggghts
 from twins import common
-from twins import flow, heap, measure
+from twins import flow, funnel, heap, measure
 
 HEAP_SETS = {
     "mu_r 0.05": {"restitution": 0.5, "mu_s": 0.5, "mu_r": 0.05, "ced": 0.0},
@@ -349,14 +357,181 @@ def print_flow(res):
 
 
 # ----------------------------------------------------------------------------------
+# Funnel heap (Xie 2021, ISO 4324)
+# ----------------------------------------------------------------------------------
+@contextlib.contextmanager
+def capture_at_first_motion(module):
+    """Replace ``module.Simulation`` by a subclass whose first ``run`` that spans the
+    first wall-schedule change (the funnel's gate starting to slide) stops at that step,
+    copies every world's state, and runs on: the same steps as one ``run`` (the solver
+    splits its chunks at schedule changes anyway).  Yields {world: state}; each state
+    has the ``step`` it was taken at, the ``end_step`` of that run, the ``dt`` and the
+    world's ``walls`` (with their schedules)."""
+    captured: dict[int, dict] = {}
+    base = module.Simulation
+
+    class CapturingSimulation(base):
+        def run(self, duration):
+            total = int(round(duration / self.dt))
+            event = self.control.next_event_step(self.dt)
+            if captured or event is None or not self.steps < event < self.steps + total:
+                return super().run(duration)
+            end = self.steps + total
+            self.step(event - self.steps)
+            for w in range(self.model.n_worlds):
+                act = self.active(w)
+                captured[w] = {
+                    "positions": self.positions(w)[act].copy(),
+                    "velocities": self.velocities(w)[act].copy(),
+                    "spins": self.spins(w)[act].copy(),
+                    "radii": self.radii(w)[act].copy(),
+                    "step": self.steps, "end_step": end, "dt": float(self.dt),
+                    "walls": list(self.model.worlds[w].walls),
+                    "box": self.model.worlds[w].box,
+                }
+            self.step(end - self.steps)
+
+    module.Simulation = CapturingSimulation
+    try:
+        yield captured
+    finally:
+        module.Simulation = base
+
+
+def _funnel_liggghts(P, params, st, *, n_facets, mesh_dz, workdir):
+    """LIGGGHTS from one captured funnel fill: the twin's geometry, gate motion, steps
+    and rest test; returns (run dict, wall seconds)."""
+    dt, e0 = st["dt"], st["step"]
+    walls = {wl.name: wl for wl in st["walls"]}
+    gate = walls["gate"]
+    # the engine's rule: a schedule change applies from the first step at or after it
+    start, stop = (math.ceil(m.time / dt - 1e-9) for m in gate.schedule)
+    if start != e0:
+        raise RuntimeError(f"captured at step {e0}, but the gate starts at step {start}")
+    speed = float(gate.schedule[0].velocity[0])
+    gate_steps = stop - start
+    lo, hi = (np.asarray(c, float) for c in st["box"])
+    # LIGGGHTS keeps meshes inside the domain: widen +x to the gate's whole travel
+    x_hi = max(hi[0], float(gate.origin[0]) + speed * gate_steps * dt + gate.half_width + 0.01)
+    box = (lo[0], x_hi, lo[1], hi[1], lo[2], hi[2])
+    wl = common.wall_law(params)
+    steel = gate.material
+    r = st["radii"]
+    t1 = time.perf_counter()
+    res = liggghts.funnel_discharge_from_state(
+        st["positions"], r, P.density, st["velocities"], st["spins"], **_material(P, params),
+        wall_material={"youngs": steel.youngs, "poisson": steel.poisson,
+                       "restitution": wl.restitution, "mu_s": wl.mu_s, "mu_r": wl.mu_r},
+        dt=dt, skin=_skin(r), outlet_radius=P.outlet_radius, top_radius=P.top_radius,
+        cone_height=P.cone_height, outlet_height=P.outlet_height,
+        collar_length=walls["collar"].length, tray_radius=P.tray_radius,
+        gate_z=float(gate.origin[2]), gate_width=2.0 * gate.half_width, gate_speed=speed,
+        gate_steps=gate_steps, discharge_steps=st["end_step"] - e0,
+        rest_energy=P.rest_energy(), check_steps=max(1, int(round(P.check_s / dt))),
+        max_rest_steps=int(round(P.settle_s / dt)), box=box, n_facets=n_facets,
+        mesh_dz=mesh_dz, workdir=workdir, timeout=1800)
+    return res, time.perf_counter() - t1
+
+
+FUNNEL_KEYS = ("angle_of_repose_deg", "angle_of_repose_line_deg", "pile_height_mm",
+               "heap_mass_g", "left_in_funnel")
+
+
+def run_funnel_case(preset, seeds, params=FLOW_SET, keep=None, n_facets=90, mesh_dz=None,
+                    say=print):
+    """The funnel twin (one world per seed, CPU) and LIGGGHTS from each world's fill, as
+    the gate starts to slide; both final states measured by
+    :func:`twins.funnel.heap_measures`.  ``preset``: a name or a FunnelPreset."""
+    P = funnel.get_preset(preset)
+    seeds = list(seeds)
+    say(f"[funnel] demwarp twin: {len(seeds)} seeds ({P.name}, {P.count} spheres) ...")
+    t0 = time.perf_counter()
+    with capture_at_first_motion(funnel) as cap:
+        recs = funnel.run_funnel_batch([params] * len(seeds), P, seeds, device="cpu")
+    dw_wall = time.perf_counter() - t0
+    say(f"[funnel] demwarp done in {dw_wall:.1f} s")
+    rows = []
+    for w, rec in enumerate(recs):
+        st = cap[w]
+        say(f"[funnel] LIGGGHTS seed {seeds[w]} ({len(st['radii'])} spheres) ...")
+        res, lg_wall = _funnel_liggghts(P, rec["parameters"], st, n_facets=n_facets,
+                                        mesh_dz=mesh_dz, workdir=_workdir(keep, f"funnel_{w:02d}"))
+        ok = np.isfinite(res["positions"][:, 0])
+        x, r = res["positions"][ok], res["radii"][ok]
+        lg = funnel.heap_measures(x, r, P.density * 4.0 / 3.0 * math.pi * r ** 3, P)
+        dt = st["dt"]
+        rows.append({
+            "seed": seeds[w], "n_particles": rec["n_particles"], "dt_s": dt,
+            "t_open_s": st["step"] * dt,
+            "demwarp": {**{k: rec[k] for k in FUNNEL_KEYS}, "status": rec["status"],
+                        "views_deg": rec["angle_of_repose_views_deg"],
+                        "line_views_deg": rec["angle_of_repose_line_views_deg"],
+                        "t_rest_s": rec["simulated_s"] - st["step"] * dt},
+            "liggghts": {**{k: lg[k] for k in FUNNEL_KEYS},
+                         "status": "ok" if res["rested"] else "timeout",
+                         "views_deg": lg["angle_of_repose_views_deg"],
+                         "line_views_deg": lg["angle_of_repose_line_views_deg"],
+                         "t_rest_s": res["steps_rest"] * dt,  # LIGGGHTS counts from 0
+                         "ke_per_particle_J": res["ke_per_particle"],
+                         "loop_time_s": res["loop_time"], "wall_s": lg_wall,
+                         "n_left": int(ok.sum())},
+        })
+        say(f"        demwarp {rec['angle_of_repose_deg']:.2f} / "
+            f"{rec['angle_of_repose_line_deg']:.2f} deg, LIGGGHTS "
+            f"{lg['angle_of_repose_deg']:.2f} / {lg['angle_of_repose_line_deg']:.2f} deg "
+            f"({lg_wall:.0f} s)")
+    summary = {}
+    for key in FUNNEL_KEYS[:4]:
+        d = [q["demwarp"][key] for q in rows]
+        g = [q["liggghts"][key] for q in rows]
+        md, sd_d = _spread(d)
+        mg, sd_g = _spread(g)
+        mdiff, sdiff = _spread(np.array(g) - np.array(d))
+        summary[key] = {"demwarp_mean": md, "demwarp_sd": sd_d, "liggghts_mean": mg,
+                        "liggghts_sd": sd_g, "diff_mean": mdiff, "diff_sd": sdiff}
+    return {"preset": P.name, "count": P.count, "seeds": seeds, "parameters": params,
+            "demwarp_wall_s": dw_wall, "rows": rows, "summary": summary,
+            "n_facets": n_facets, "mesh_dz": mesh_dz}
+
+
+def print_funnel(res):
+    p = res["parameters"]
+    print(f"\nFunnel heap, preset {res['preset']} ({res['count']} spheres; e "
+          f"{p['restitution']:g}, mu_s {p['mu_s']:g}, mu_r {p['mu_r']:g}, CED {p['ced']:g}): "
+          f"both codes from the same fill, from the moment the gate starts to slide")
+    hdr = (f"{'seed':>4} | {'gauss dw':>8} {'lg':>6} | {'line dw':>7} {'lg':>6} | "
+           f"{'H mm dw':>7} {'lg':>5} | {'heap g dw':>9} {'lg':>6} | {'rest s dw/lg':>12} | "
+           f"{'lg wall s':>9}")
+    print(hdr)
+    print("-" * len(hdr))
+    for q in res["rows"]:
+        d, g = q["demwarp"], q["liggghts"]
+        print(f"{q['seed']:4d} | {d['angle_of_repose_deg']:8.2f} {g['angle_of_repose_deg']:6.2f} | "
+              f"{d['angle_of_repose_line_deg']:7.2f} {g['angle_of_repose_line_deg']:6.2f} | "
+              f"{d['pile_height_mm']:7.2f} {g['pile_height_mm']:5.2f} | "
+              f"{d['heap_mass_g']:9.2f} {g['heap_mass_g']:6.2f} | "
+              f"{d['t_rest_s']:5.2f}/{g['t_rest_s']:<5.2f} | {g['wall_s']:9.1f}")
+    print(f"\nmean +/- seed sd (ddof 1); demwarp batch {res['demwarp_wall_s']:.0f} s")
+    for key, s in res["summary"].items():
+        print(f"  {key:26}: demwarp {s['demwarp_mean']:7.2f} +/- {s['demwarp_sd']:5.2f}, "
+              f"LIGGGHTS {s['liggghts_mean']:7.2f} +/- {s['liggghts_sd']:5.2f}, paired diff "
+              f"{s['diff_mean']:+6.2f} +/- {s['diff_sd']:5.2f}")
+
+
+# ----------------------------------------------------------------------------------
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--case", choices=("heap", "flow", "both"), default="both")
+    ap.add_argument("--case", choices=("heap", "flow", "both", "funnel", "all"), default="both",
+                    help="both: heap and flow; all: heap, flow and funnel")
     ap.add_argument("--heap-preset", default="tiny", choices=list(heap.PRESETS))
     ap.add_argument("--flow-preset", default="tiny", choices=list(flow.PRESETS))
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2],
                     help="heap fill seeds (per parameter set)")
     ap.add_argument("--flow-seeds", type=int, nargs="+", default=[0, 1, 2])
+    ap.add_argument("--funnel-preset", default="tiny", choices=list(funnel.PRESETS))
+    ap.add_argument("--funnel-seeds", type=int, nargs="+", default=[0, 1, 2, 3])
+    ap.add_argument("--funnel-facets", type=int, default=90,
+                    help="facets of the funnel's mesh circles")
     ap.add_argument("--orifices", type=float, nargs="+", default=[18.0, 24.0], metavar="MM")
     ap.add_argument("--heap-sets", nargs="+", default=list(HEAP_SETS), choices=list(HEAP_SETS))
     ap.add_argument("--n-facets", type=int, default=180, help="facets of the mesh circles")
@@ -370,15 +545,19 @@ def main(argv=None):
     out = {"date": time.strftime("%Y-%m-%d"), "machine": platform.processor() or platform.machine(),
            "cpu_count": os.cpu_count()}
     say = lambda s: print(s, file=sys.stderr, flush=True)
-    if args.case in ("heap", "both"):
+    if args.case in ("heap", "both", "all"):
         out["heap"] = run_heap_case(args.heap_preset, args.seeds,
                                     {k: HEAP_SETS[k] for k in args.heap_sets}, keep=args.keep,
                                     n_facets=args.n_facets, say=say)
         print_heap(out["heap"])
-    if args.case in ("flow", "both"):
+    if args.case in ("flow", "both", "all"):
         out["flow"] = run_flow_case(args.flow_preset, args.flow_seeds, args.orifices,
                                     keep=args.keep, n_facets=args.n_facets, say=say)
         print_flow(out["flow"])
+    if args.case in ("funnel", "all"):
+        out["funnel"] = run_funnel_case(args.funnel_preset, args.funnel_seeds, keep=args.keep,
+                                        n_facets=args.funnel_facets, say=say)
+        print_funnel(out["funnel"])
     if args.json:
         with open(args.json, "w") as fh:
             json.dump(common.to_jsonable(out), fh, indent=1)

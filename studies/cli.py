@@ -480,7 +480,7 @@ def _study(argv) -> int:
 
     from twins import TWINS
 
-    p = argparse.ArgumentParser(prog="demwarp study")
+    p = common.OneLineParser(prog="demwarp study")
     sub = p.add_subparsers(dest="action", required=True)
     r = sub.add_parser("run", help="run a study (resumes whatever the folder holds)")
     r.add_argument("name", help="a built-in study (jenkins2024, jenkins2024-sobol, "
@@ -617,7 +617,7 @@ def _study(argv) -> int:
 
 
 def _discrepancy_parser(action: str) -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog=f"demwarp {action}")
+    p = common.OneLineParser(prog=f"demwarp {action}")
     p.add_argument("measured", help="measured-data file (.csv, .toml or .nc; see "
                                     "studies/measured.py)")
     p.add_argument("--twin", action="append", choices=["drum", "flow", "heap"], default=None,
@@ -790,7 +790,7 @@ def _main(argv) -> int:
         return _study(argv[1:])
     if argv and argv[0] in ("calibrate", "diagnose"):
         return _discrepancy(argv[0], argv[1:])
-    p = argparse.ArgumentParser(prog="demwarp", description="DEM in Warp with digital twins",
+    p = common.OneLineParser(prog="demwarp", description="DEM in Warp with digital twins",
                                 epilog="--version prints the version; --debug (with any "
                                        "command) shows tracebacks instead of one-line errors")
     sub = p.add_subparsers(dest="command", required=True)

@@ -63,3 +63,13 @@ def test_registered_and_on_the_command_line(cli_json):
         bulk_box.TWIN.run_batch([{}], conditions={"rpm": [10]})
     flat = bulk_box.flatten(rec)
     assert flat["bulk_density_kg_m3"][1] == "kg m-3" and np.isfinite(flat["bulk_density_kg_m3"][0])
+
+
+def test_out_writes_the_figure_and_vtk(records, tmp_path):
+    from demwarp import io
+
+    paths = bulk_box.write_outputs(records[0], tmp_path)
+    assert [p.suffix for p in paths] == [".png", ".vtu", ".vtu"]
+    assert all(p.stat().st_size > 0 for p in paths)
+    snap = io.read_snapshot(paths[1])
+    assert len(snap["radius"]) == len(records[0]["final"]["radii"])

@@ -16,7 +16,8 @@ CASES = [
      "device 'cuda:7' is not available here"),
     (["twin", "heap", "--preset", "tiny", "--mu-s", "-1"], 2, "mu_s must be >= 0, got -1.0"),
     (["twin", "nosuch"], 2,
-     "unknown twin 'nosuch'; the twins are heap, flow, drum, funnel, bulk-box, poured-cone"),
+     "unknown twin 'nosuch'; the twins are heap, flow, drum, funnel, bulk-box, poured-cone, "
+     "sandglass, discharge-drop"),
     (["study", "run", "nosuch", "--out", "{out}"], 2, "unknown study 'nosuch'"),
     (["study", "run", "missing.toml", "--out", "{out}"], 2, "study file missing.toml not found"),
     (["study", "run", "quick", "--limit", "0", "--out", "{out}"], 2, "--limit must be >= 1, got 0"),
@@ -37,6 +38,12 @@ CASES = [
     (["twin", "heap", "--mu-r", "-2"], 2, "mu_r must be >= 0, got -2.0"),
     (["twin", "bulk-box", "--preset", "tiny", "--target-bulk-density", "-5"], 2,
      "--target-bulk-density must be > 0 kg/m^3, got -5"),
+    (["twin", "sandglass", "--preset", "tiny", "--mu-r", "-0.1"], 2, "mu_r must be >= 0, got -0.1"),
+    (["twin", "discharge-drop", "--preset", "tiny", "--wall-restitution", "1.5"], 2,
+     "wall_restitution must be in"),
+    (["twin", "discharge-drop", "--rig-material", "wood"], 2,
+     "argument --rig-material: invalid choice: 'wood'"),
+    (["study", "run"], 2, "the following arguments are required: name"),
     (["calibrate", "{measured}", "--device", "cuda", "--out", "{out}"], 1,
      "device 'cuda' is not available here"),
     (["validate", "--device", "cuda"], 2, "device 'cuda' is not available here"),
@@ -62,7 +69,8 @@ def test_bad_input_is_one_line(tmp_path, argv, code, message):
 
 def test_version_and_twin_help():
     for argv, text in ((["--version"], "demwarp 0.1.0"),
-                       (["twin", "--help"], "heap, flow, drum, funnel, bulk-box, poured-cone")):
+                       (["twin", "--help"], "heap, flow, drum, funnel, bulk-box, poured-cone, "
+                                            "sandglass, discharge-drop")):
         p = subprocess.run([sys.executable, "-m", "studies.cli", *argv], capture_output=True,
                            text=True, timeout=120)
         assert p.returncode == 0 and text in p.stdout

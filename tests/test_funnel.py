@@ -57,3 +57,13 @@ def test_registered_behind_the_protocol(records):
     assert flat["angle_of_repose_line_views_deg"][2] == "view"
     with pytest.raises(ValueError, match="no operating conditions"):
         funnel.TWIN.run_batch([{}], conditions={"rpm": [10]})
+
+
+def test_out_writes_the_figure_and_vtk(records, tmp_path):
+    from demwarp import io
+
+    paths = funnel.write_outputs(records[0], tmp_path)
+    assert [p.suffix for p in paths] == [".png", ".vtu", ".vtu"]
+    assert all(p.stat().st_size > 0 for p in paths)
+    snap = io.read_snapshot(paths[1])
+    assert len(snap["radius"]) == len(records[0]["final"]["radii"])

@@ -288,3 +288,81 @@ def test_soft_particles_and_deck_contents():
                  "fix integr all nve/sphere"):
         assert line in deck
     assert "gravity" not in deck
+
+
+# --------------------------------------------------------------------------
+# the funnel twin against LIGGGHTS, from the same fill
+# --------------------------------------------------------------------------
+
+def _benchmark_module():
+    """benchmarks/liggghts_twins.py (not a package): its funnel case is the cross-check."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "liggghts_twins.py"
+    spec = importlib.util.spec_from_file_location("liggghts_twins", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_cone_and_rectangle_meshes():
+    """The frustum's facets are tangent to the analytic cone along their middle
+    generators (as cylinder_mesh's, which it gives for equal radii); the gate covers
+    its square."""
+    n = 90
+    tris = liggghts.cone_mesh(0.0125, 0.045, 0.05, 0.11, n_facets=n)
+    np.testing.assert_array_equal(liggghts.cone_mesh(0.02, 0.02, 0.0, 0.05, n_facets=n),
+                                  liggghts.cylinder_mesh(0.02, 0.0, 0.05, n_facets=n))
+    for t in tris[::37]:
+        nrm = np.cross(t[1] - t[0], t[2] - t[0])
+        nrm /= np.linalg.norm(nrm)
+        mid = (math.floor(math.atan2(*t.mean(0)[1::-1]) % (2 * math.pi) / (2 * math.pi / n))
+               + 0.5) * 2 * math.pi / n
+        for z in (0.05, 0.08, 0.11):
+            r = 0.0125 + 0.0325 * (z - 0.05) / 0.06
+            p = np.array([r * math.cos(mid), r * math.sin(mid), z])
+            assert abs((p - t[0]) @ nrm) < 1e-12
+    gate = liggghts.rectangle_mesh(0.03, 0.03, z=0.047)
+    area = 0.5 * np.linalg.norm(np.cross(gate[:, 1] - gate[:, 0], gate[:, 2] - gate[:, 0]), axis=1)
+    assert area.sum() == pytest.approx(0.03 ** 2, rel=1e-12)
+    assert np.all(gate[..., 2] == 0.047) and np.abs(gate[..., :2]).max() == pytest.approx(0.015)
+
+
+@with_liggghts
+def test_funnel_heap_agrees_with_liggghts():
+    """The funnel twin at `tiny` (demwarp, CPU) and LIGGGHTS from the same fill (seed 0),
+    from the step the steel gate starts to slide: gate, discharge and rest in both
+    codes, both final states measured by twins.funnel.heap_measures.  104-127 s on the
+    shared 2-core machine (demwarp about 60 s, LIGGGHTS about 45 s).
+
+    Measured on 2026-12-16 with benchmarks/liggghts_twins.py --case funnel, seeds 0-3
+    (benchmarks/liggghts_twins.md), demwarp / LIGGGHTS:
+    * flank-line angle 18.42 +/- 0.74 / 17.93 +/- 0.95 deg (mean +/- seed sd); paired
+      differences -0.32, +0.21, -1.01, -0.85 deg.  Tolerance 2 deg: 2.7 demwarp seed sd.
+    * heap mass 47.33 +/- 0.52 / 47.13 +/- 0.27 g; paired -0.45, -0.10, +0.26, -0.55 g.
+      Tolerance 1.5 g: 3 seed sd.
+    * pile height 18.20 +/- 0.55 / 17.88 +/- 0.89 mm; paired -1.3, -0.4, -0.3, +0.7 mm.
+      Tolerance 2.5 mm: 3 sd of the paired difference (0.82).
+    * Gaussian-fit angle (the twin's mean of 4 views) 22.07 +/- 1.54 / 22.37 +/- 3.93
+      deg; paired +7.35, -2.23, -1.80, -2.12 deg.  Not asserted: at `tiny` the heap
+      covers the tray, the profile is a truncated triangle and the 4-parameter fit is
+      ill-conditioned (seed 0 in LIGGGHTS: one view did not converge, one gave 41.9
+      deg; the twin itself raised on a 1000-sphere demwarp heap).  The median over the
+      views is checked instead, within 3 demwarp seed sd (4.6 deg); seed 0: 20.4 / 23.4.
+    """
+    from twins import funnel
+
+    bench = _benchmark_module()
+    res = bench.run_funnel_case(funnel.PRESETS["tiny"], [0], say=lambda s: None)
+    row = res["rows"][0]
+    d, g = row["demwarp"], row["liggghts"]
+    assert d["status"] == "ok" and g["status"] == "ok"
+    assert d["left_in_funnel"] == 0 and g["left_in_funnel"] == 0
+    assert g["angle_of_repose_line_deg"] == pytest.approx(d["angle_of_repose_line_deg"], abs=2.0)
+    assert g["heap_mass_g"] == pytest.approx(d["heap_mass_g"], abs=1.5)
+    assert g["pile_height_mm"] == pytest.approx(d["pile_height_mm"], abs=2.5)
+    views_d = np.asarray(d["views_deg"], float)
+    views_g = np.asarray(g["views_deg"], float)
+    assert np.isfinite(views_g).sum() >= 3
+    assert np.nanmedian(views_g) == pytest.approx(np.median(views_d), abs=4.6)

@@ -60,3 +60,13 @@ def test_registered_and_on_the_command_line(cli_json):
     assert flat["angle_of_repose_views_deg"][2] == "view"
     with pytest.raises(ValueError, match="no operating conditions"):
         poured_cone.TWIN.run_batch([{}], conditions={"rpm": [10]})
+
+
+def test_out_writes_the_figure_and_vtk(records, tmp_path):
+    from demwarp import io
+
+    paths = poured_cone.write_outputs(records[0], tmp_path)
+    assert [p.suffix for p in paths] == [".png", ".vtu", ".vtu"]
+    assert all(p.stat().st_size > 0 for p in paths)
+    snap = io.read_snapshot(paths[1])
+    assert len(snap["radius"]) == len(records[0]["final"]["radii"])

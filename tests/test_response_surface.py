@@ -236,3 +236,87 @@ def test_central_composite_reproduces_adilet_table5():
         # the model F agrees to 0.2 %: 42.97 against the paper's 42.89 for AOR and 33.78
         # against 33.83 for H, from the responses printed to 0.01
         assert a["Model"]["F"] == pytest.approx(t["model_F"], rel=0.002), name
+
+
+ADILET_CCD = HERE / "examples" / "response-surface" / "adilet2021-sandglass-ccd.csv"
+# Adilet 2021 Table 5: (model mean square, F) of each response, and each source's mean
+# square; the table's garbled adequate precision of the AOR ("21,175") is left out
+ADILET_TABLE5 = {
+    "DM": {"Model": (20993, 99.1), "A": 158100, "B": 21367, "C": 92.64, "A:B": 3196,
+           "A^2": 4359.1, "B^2": 2386.29, "Residual": 211.85, "Lack of Fit": 356.47,
+           "Pure Error": 67.23, "stats": (0.9889, 0.9789, 0.9198, 38.63, 1.23)},
+    "DT": {"Model": (40.32, 5.61), "A": 66.18, "B": 82.81, "A:B": 47.82, "A^2": 113.09,
+           "B^2": 68.62, "Residual": 7.19, "Lack of Fit": 14.19, "Pure Error": 0.19,
+           "stats": (0.8346, 0.6858, -0.3387, 8.392, 21.26)},
+    "AOR": {"Model": (44.02, 42.89), "A": 178.65, "B": 135.52, "C": 3.74, "A:B": 20.94,
+            "A^2": 51.2, "B^2": 2.41, "Residual": 1.03, "Lack of Fit": 1.9, "Pure Error": 0.15,
+            "stats": (0.9747, 0.952, 0.8109, None, 2.65)},
+    "H": {"Model": (62.38, 33.83), "A": 268.88, "B": 240.98, "C": 9.96, "A:B": 6.71,
+          "A^2": 27.57, "Residual": 1.84, "Lack of Fit": 3.56, "Pure Error": 0.13,
+          "stats": (0.9682, 0.9396, 0.7511, 22.59, 4.42)},
+}
+
+
+def test_central_composite_reproduces_adilet_table5():
+    """The seed's Table 4 (its garbled runs read back, see the CSV) gives its Table 5:
+    mean squares to 0.5 % (the table's values are rounded to 3-4 figures), R^2 and the
+    other statistics to their printed digits, and Eqs. 3-6's coded coefficients."""
+    factors = {"A": (0.2, 0.4), "B": (0.1, 0.2), "C": (0.3, 0.5)}
+    coded, names, low, high, resp = rs.read_run_table(ADILET_CCD, factors)
+    assert np.allclose(np.unique(np.round(np.abs(coded), 9)), [0, 1, 2])      # alpha 2
+    for response, table in ADILET_TABLE5.items():
+        f = rs.fit_response(coded, resp[response], names, low=low, high=high,
+                            response=response)
+        ms, F = table["Model"]
+        assert f.anova["Model"]["ms"] == pytest.approx(ms, rel=0.005), response
+        assert f.anova["Model"]["F"] == pytest.approx(F, rel=0.005), response
+        for src, value in table.items():
+            if src not in ("Model", "stats"):
+                assert f.anova[src]["ms"] == pytest.approx(value, rel=0.005, abs=0.006), \
+                    (response, src)
+        r2, adj, pred, adeq, cv = table["stats"]
+        s = f.stats
+        assert s["r2"] == pytest.approx(r2, abs=6e-4) and s["adj_r2"] == pytest.approx(adj,
+                                                                                    abs=6e-4)
+        assert s["pred_r2"] == pytest.approx(pred, abs=6e-4)
+        assert s["cv_percent"] == pytest.approx(cv, abs=0.006)
+        if adeq is not None:
+            assert s["adeq_precision"] == pytest.approx(adeq, abs=0.03)
+    # Eqs. 3-6 (coded); Eq. 3 prints +12.17 A^2 where its own Table 5 (SS 4359.1) needs
+    # +13.17
+    eqs = {"DM": {"Intercept": 1162.11, "A": -99.39, "B": -36.54, "A:B": -19.99, "A^2": 13.17,
+                  "B^2": 9.74},
+           "DT": {"Intercept": 15.66, "A": 2.03, "B": 2.27, "A:B": 2.45, "A^2": -2.12,
+                  "B^2": -1.65},
+           "AOR": {"Intercept": 39.59, "A": 3.34, "B": 2.91, "A:B": 1.62, "A^2": -1.41},
+           "H": {"Intercept": 31.47, "A": 4.1, "B": 3.88, "C": -0.79, "A^2": -1.05}}
+    for response, eq in eqs.items():
+        f = rs.fit_response(coded, resp[response], names, low=low, high=high,
+                            response=response)
+        for term, c in eq.items():
+            assert f.coefficients[term] == pytest.approx(c, abs=0.02), (response, term)
+
+
+def test_central_composite_reproduces_adilet_table9_collision_height():
+    """The discharge-drop CCD (Table 8) gives Table 9's ANOVA of the collision height
+    (its DT column does not reproduce Table 9's DT terms: see the CSV's note)."""
+    factors = {"D": (0.2, 0.3), "E": (0.1, 0.2), "F": (0.4, 0.6)}
+    path = HERE / "examples" / "response-surface" / "adilet2021-discharge-drop-ccd.csv"
+    coded, names, low, high, resp = rs.read_run_table(path, factors)
+    f = rs.fit_response(coded, resp["CH"], names, low=low, high=high, response="CH")
+    table9 = {"Model": 21009, "D": 1.96, "E": 6.25, "F": 20221, "D:E": 2.42, "D:F": 0.32,
+              "E:F": 2, "D^2": 15.91, "E^2": 21.3, "F^2": 610.98, "Residual": 105.04,
+              "Lack of Fit": 97.68, "Pure Error": 7.36, "Cor Total": 21114}
+    for src, ss in table9.items():
+        assert f.anova[src]["ss"] == pytest.approx(ss, rel=0.002, abs=0.006), src
+    assert f.anova["Model"]["F"] == pytest.approx(222.23, rel=0.002)
+    assert f.anova["Lack of Fit"]["F"] == pytest.approx(13.27, rel=0.002)
+    assert f.stats["adeq_precision"] == pytest.approx(62.04, abs=0.02)
+    assert round(f.stats["cv_percent"], 2) == 1.34
+    # Eq. 8: CH = 239.61 + 35.55 F + 4.93 F^2 (coded)
+    for term, c in {"Intercept": 239.61, "F": 35.55, "F^2": 4.93}.items():
+        assert f.coefficients[term] == pytest.approx(c, abs=0.02), term
+    # the seed's PLA optimum (Table 10: D 0.294, E 0.099, F 0.491) predicts 236.4 mm, 1.4
+    # mm above PLA's target of 235 mm (Table 7)
+    row = np.array([[(0.294 - 0.25) / 0.05, (0.099 - 0.15) / 0.05, (0.491 - 0.5) / 0.1]])
+    assert abs(float(f.predict(row)[0]) - 235.0) < 2.0

@@ -185,8 +185,29 @@ def run_box_batch(parameter_sets, preset="tiny", seeds=0, *, device=None,
             reason="" if status == "ok" else f"not at rest after {p.settle_s:g} s of settling",
             bulk_density_kg_m3=mass / side**3, load_cell_mass_g=1e3 * mass,
             floor_mass_g=1e3 * floor_mass, particle_mass_g=1e3 * counted,
-            solid_fraction=solid, particle_density_kg_m3=p.density, side_mm=1e3 * side))
+            solid_fraction=solid, particle_density_kg_m3=p.density, side_mm=1e3 * side,
+            final={"positions": x, "radii": r, "walls": _box(side, side)}))
     return out
+
+
+def write_outputs(record: dict, directory) -> list:
+    """``--out``: a figure of a section through the weighed bed, the bed and the
+    container as VTK."""
+    fin = record["final"]
+    side = record["side_mm"]
+
+    def draw(axes):
+        (section,) = axes
+        r = fin["radii"]
+        common.draw_side_view(section, fin["positions"], r, slab=float(np.mean(r)))
+        section.set_title(f"mid section of the cut bed\n{record['bulk_density_kg_m3']:.0f} "
+                          f"kg/m^3, solid fraction {record['solid_fraction']:.3f}", fontsize=9)
+        section.set_xlim(-0.6 * side, 0.6 * side)
+        section.set_ylim(-0.05 * side, 1.1 * side)
+        section.plot([-side / 2, -side / 2, side / 2, side / 2], [side, 0, 0, side], "k-", lw=1)
+
+    return common.write_rig_outputs(record, directory, "bulk_box", fin["walls"], draw,
+                                    panels=1, extent=1e-3 * side)
 
 
 UNITS = {"bulk_density_kg_m3": "kg m-3", "load_cell_mass_g": "g", "floor_mass_g": "g",
@@ -224,7 +245,7 @@ def calibrate_density(params, target_bulk: float, preset="tiny", seed: int = 0, 
 # Command line
 # ----------------------------------------------------------------------------------
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="demwarp twin bulk-box",
+    p = common.OneLineParser(prog="demwarp twin bulk-box",
                                 description="Kratos DEMPack bulk-density box (vibrated fill, "
                                             "weighed by the container's vertical force)")
     common.add_common_arguments(p, PRESETS, default="paper")
@@ -249,9 +270,17 @@ def _from_args(args) -> dict:
                              "particle_density_kg_m3": res["particle_density_kg_m3"],
                              "target_bulk_density_kg_m3": args.target_bulk_density,
                              "relative_error_percent": res["relative_error_percent"]}
-        return rec
-    return run_box_batch([params], args.preset, args.seed, device=args.device,
-                         progress=args.progress)[0]
+        return _with_outputs(rec, args)
+    rec = run_box_batch([params], args.preset, args.seed, device=args.device,
+                        progress=args.progress)[0]
+    return _with_outputs(rec, args)
+
+
+def _with_outputs(rec: dict, args) -> dict:
+    if args.out:
+        rec["files"] = [str(f) for f in write_outputs(rec, args.out)]
+    rec.pop("final", None)
+    return rec
 
 
 def summary(rec: dict) -> str:

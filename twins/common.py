@@ -400,6 +400,31 @@ def tube_fill(n: int, sizes: SizeDistribution, rng: np.random.Generator, *,
     return x, 0.5 * d
 
 
+def box_fill(n: int, diameters: np.ndarray, lo, hi, rng: np.random.Generator, *,
+             jitter: float = 0.05, gap: float = 1.02) -> np.ndarray:
+    """Positions for ``n`` spheres of the given diameters on a jittered cubic lattice in
+    the rectangle ``lo``..``hi`` (x, y) [m], layer on layer from height ``lo[2]`` up, none
+    overlapping another or the rectangle's sides: the loose start of a pour into a box.
+    The spacing is ``gap`` times the largest diameter; ``rng`` jitters the sites."""
+    d = np.asarray(diameters, float)
+    if d.size != n:
+        raise ValueError(f"{n} particles but {d.size} diameters")
+    a = gap * float(d.max()) * (1.0 + 2.0 * jitter)
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    nx, ny = (int(np.floor((hi[k] - lo[k]) / a)) for k in (0, 1))
+    if min(nx, ny) < 1:
+        raise ValueError(f"a box of {hi[0] - lo[0]:.3g} x {hi[1] - lo[1]:.3g} m holds no "
+                         f"sphere of {d.max():.3g} m")
+    gx, gy = np.meshgrid(lo[0] + (np.arange(nx) + 0.5) * (hi[0] - lo[0]) / nx,
+                         lo[1] + (np.arange(ny) + 0.5) * (hi[1] - lo[1]) / ny, indexing="ij")
+    layer = np.column_stack([gx.ravel(), gy.ravel()])
+    layers = int(np.ceil(n / len(layer)))
+    pts = np.concatenate([np.column_stack([layer, np.full(len(layer), lo[2] + 0.5 * a + k * a)])
+                          for k in range(layers)])[:n]
+    pts += rng.uniform(-jitter * a, jitter * a, size=pts.shape) * [1, 1, 0]
+    return pts
+
+
 def kinetic_energy_per_particle(sim) -> np.ndarray:
     """Kinetic energy per active particle of each world [J] (0 for an emptied world)."""
     ke = sim.kinetic_energy()
@@ -601,6 +626,14 @@ def record_units(rec: dict, key: str, default: str = "1") -> str:
 # ----------------------------------------------------------------------------------
 # Command line
 # ----------------------------------------------------------------------------------
+class OneLineParser(argparse.ArgumentParser):
+    """An argument parser whose usage errors are one line (``prog: error: ...``, exit
+    code 2), naming the bad value, without the usage block; subparsers inherit it."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def add_common_arguments(parser: argparse.ArgumentParser, presets: dict,
                          default: str = "paper", *, preset_help: str | None = None,
                          out_help: str | None = None) -> argparse.ArgumentParser:
@@ -651,6 +684,59 @@ def out_dir(path) -> Path | None:
     p = Path(path)
     p.mkdir(parents=True, exist_ok=True)
     return p
+
+
+def draw_side_view(ax, positions, radii, color="0.35", slab: float | None = None):
+    """The particles seen from the side (x-z, orthographic), as discs in mm; ``slab``
+    [m]: only those whose centres lie within that of the plane y = 0 (a section)."""
+    from matplotlib.collections import EllipseCollection
+
+    x = np.asarray(positions, float) * 1e3
+    d = 2e3 * np.asarray(radii, float)
+    if slab is not None:
+        keep = np.abs(x[:, 1]) < 1e3 * slab
+        x, d = x[keep], d[keep]
+    ax.add_collection(EllipseCollection(d, d, np.zeros_like(d), units="xy",
+                                        offsets=x[:, [0, 2]], offset_transform=ax.transData,
+                                        facecolors=color, edgecolors="none"))
+    if len(x):
+        ax.set_xlim(x[:, 0].min() - 5, x[:, 0].max() + 5)
+        ax.set_ylim(min(0.0, x[:, 2].min()) - 5, x[:, 2].max() + 5)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [mm]")
+    ax.set_ylabel("z [mm]")
+
+
+def write_rig_outputs(record: dict, directory, name: str, walls, draw, *, panels: int,
+                      extent: float) -> list:
+    """The ``--out`` files of a rig twin: ``<name>.png`` with ``panels`` panels side by
+    side drawn by ``draw(axes)``, the final particles ``<name>.vtu`` (from
+    ``record["final"]``'s positions and radii) and the ``walls`` as ``<name>_walls.vtu``
+    (an unbounded plane cut to ``extent`` [m]); returns the paths written."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from demwarp import io
+
+    d = out_dir(directory)
+    fin = record["final"]
+    fig, axes = plt.subplots(1, panels, figsize=(4.2 * panels, 4.0), squeeze=False)
+    draw(list(axes[0]))
+    fig.suptitle(f"{name} ({record['preset']}, seed {record['seed']}): {record['status']}",
+                 fontsize=10)
+    fig.tight_layout()
+    paths = [d / f"{name}.png"]
+    fig.savefig(paths[0], dpi=100)
+    plt.close(fig)
+    x, r = fin["positions"], fin["radii"]
+    step = int(round(record["simulated_s"] / record["dt_s"])) if record.get("dt_s") else 0
+    snap = {"position": x, "radius": r, "velocity": np.zeros_like(x), "spin": np.zeros_like(x),
+            "world": np.zeros(len(r), int), "index": np.arange(len(r)),
+            "time": record["simulated_s"], "step": step}
+    paths.append(io.write_snapshot(d / f"{name}.vtu", snap))
+    paths.append(io.write_walls(d / f"{name}_walls.vtu", walls, extent=extent))
+    return paths
 
 
 def run_cli(argv, build_parser, run_from_args, summary) -> int:

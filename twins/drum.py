@@ -772,7 +772,7 @@ def write_outputs(record: dict, directory) -> list:
 # Command line
 # ----------------------------------------------------------------------------------
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(
+    ap = common.OneLineParser(
         prog="demwarp twin drum",
         description="GranuDrum digital twin: dynamic angle of repose, cohesive index and "
                     "cubic fit of the free surface at each drum speed")

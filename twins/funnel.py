@@ -105,6 +105,7 @@ def run_funnel_batch(parameter_sets, preset="tiny", seeds=0, *, device=None,
     z_out = p.outlet_height
     open_at = p.settle_s
     b = ModelBuilder()
+    rigs = []
     for params, seed in zip(sets, seeds):
         sizes = common.particle_sizes(p, params)
         rng = np.random.default_rng(seed)
@@ -123,6 +124,7 @@ def run_funnel_batch(parameter_sets, preset="tiny", seeds=0, *, device=None,
                                 schedule=(Motion(open_at, velocity=(p.gate_speed, 0, 0)),
                                           Motion(open_at + 4 * gate_w / p.gate_speed,
                                                  velocity=(0, 0, 0))))]
+        rigs.append([w for w in walls if w.name != "gate"])      # the gate has slid away
         span = p.tray_radius + 0.05
         b.add_world(x, 0.5 * d, material=common.particle_material(p, params),
                     law=common.contact_law(params), wall_law=common.wall_law(params),
@@ -137,20 +139,11 @@ def run_funnel_batch(parameter_sets, preset="tiny", seeds=0, *, device=None,
     say(f"at rest: t = {sim.time:.2f} s")
     wall_s = time.perf_counter() - t0
     out = []
-    base = 2.0 * p.tray_radius
     for w, (params, seed) in enumerate(zip(sets, seeds)):
         act = sim.active(w)
         x, r = sim.positions(w)[act], sim.radii(w)[act]
-        on_tray = (x[:, 2] < z_out - 0.5 * r) & (np.hypot(x[:, 0], x[:, 1]) < p.tray_radius + r)
-        left_in_funnel = int((x[:, 2] >= z_out - 0.5 * r).sum())
-        gauss, line, tops = [], [], []
-        for k in range(int(p.views)):
-            img = measure.heap_silhouette(x[on_tray], r[on_tray], math.pi * k / p.views,
-                                          base, p.px_per_m)
-            u, h = measure.silhouette_profile(img, p.px_per_m, base)
-            gauss.append(measure.gaussian_profile_angle(u, h)["angle_deg"])
-            line.append(measure.flank_line_angle(u, h))
-            tops.append(float(h.max()))
+        measures = heap_measures(x, r, sim.model.mass[sim.model.world_slice(w)][act], p)
+        left_in_funnel = measures["left_in_funnel"]
         status = "ok" if rest.at_rest[w] else "timeout"
         reason = "" if status == "ok" else f"not at rest {p.settle_s:g} s after the discharge"
         if status == "ok" and left_in_funnel > 0.05 * p.count:
@@ -158,13 +151,74 @@ def run_funnel_batch(parameter_sets, preset="tiny", seeds=0, *, device=None,
         out.append(common.make_record(
             TWIN_NAME, p, params, seed, simulated_s=sim.time, wall_s=wall_s,
             device=str(sim.device), n_particles=int(p.count), status=status,
-            base=PRESETS["paper"], units=UNITS, dt_s=dt, reason=reason,
-            angle_of_repose_deg=float(np.mean(gauss)),
-            angle_of_repose_views_deg=gauss, angle_of_repose_line_deg=float(np.mean(line)),
-            angle_of_repose_line_views_deg=line, pile_height_mm=1e3 * float(np.mean(tops)),
-            heap_mass_g=1e3 * float(sim.model.mass[sim.model.world_slice(w)][act][on_tray].sum()),
-            left_in_funnel=left_in_funnel))
+            base=PRESETS["paper"], units=UNITS, dt_s=dt, reason=reason, **measures,
+            final={"positions": x, "radii": r, "walls": rigs[w]}))
     return out
+
+
+def write_outputs(record: dict, directory) -> list:
+    """``--out``: a figure (the rig from the side, and the heap's first view with its
+    Gaussian fit and flank lines), the final particles and the walls as VTK."""
+    fin = record["final"]
+    p = get_preset(record["preset"])
+
+    def draw(axes):
+        side, view = axes
+        common.draw_side_view(side, fin["positions"], fin["radii"])
+        side.set_title("the rig at the end (x-z)", fontsize=9)
+        x, r = fin["positions"], fin["radii"]
+        low = x[:, 2] < p.outlet_height
+        base = 2.0 * p.tray_radius
+        img = measure.heap_silhouette(x[low], r[low], 0.0, base, p.px_per_m)
+        u, h = measure.silhouette_profile(img, p.px_per_m, base)
+        view.plot(1e3 * u, 1e3 * h, "k-", lw=1, label="outline, view 0")
+        try:
+            g = measure.gaussian_profile_angle(u, h)
+            fit = g["y0"] + g["A"] / (g["w"] * math.sqrt(math.pi / 2)) * np.exp(
+                -2 * (u - g["xc"]) ** 2 / g["w"] ** 2)
+            view.plot(1e3 * u, 1e3 * fit, "r--", lw=1,
+                      label=f"Gaussian fit: {g['angle_deg']:.1f} deg")
+        except ValueError:
+            pass
+        view.set_aspect("equal")
+        view.set_xlabel("mm")
+        view.set_title(f"{record['angle_of_repose_deg']:.1f} deg (Gaussian), "
+                       f"{record['angle_of_repose_line_deg']:.1f} deg (flank lines)", fontsize=9)
+        view.legend(fontsize=8)
+
+    return common.write_rig_outputs(record, directory, TWIN_NAME, fin["walls"], draw,
+                                    panels=2, extent=p.tray_radius)
+
+
+def heap_measures(x, r, mass, preset) -> dict:
+    """The twin's measures of a final state (the particles left: centres ``x`` n x 3,
+    radii ``r``, masses ``mass``; any code's, for cross-checks): the heap is what lies
+    on the tray below the outlet; its angles in the preset's views, its mean height,
+    its mass, and the count left in the funnel.  A view whose Gaussian fit does not
+    converge (a flat heap spread over the whole tray) gives NaN, and the mean is over the
+    others (NaN if every view failed)."""
+    p = get_preset(preset)
+    z_out, base = p.outlet_height, 2.0 * p.tray_radius
+    on_tray = (x[:, 2] < z_out - 0.5 * r) & (np.hypot(x[:, 0], x[:, 1]) < p.tray_radius + r)
+    gauss, line, tops = [], [], []
+    for k in range(int(p.views)):
+        img = measure.heap_silhouette(x[on_tray], r[on_tray], math.pi * k / p.views,
+                                      base, p.px_per_m)
+        u, h = measure.silhouette_profile(img, p.px_per_m, base)
+        try:
+            gauss.append(measure.gaussian_profile_angle(u, h)["angle_deg"])
+        except ValueError:
+            gauss.append(math.nan)
+        line.append(measure.flank_line_angle(u, h))
+        tops.append(float(h.max()))
+    fitted = [g for g in gauss if math.isfinite(g)]
+    return {"angle_of_repose_deg": float(np.mean(fitted)) if fitted else math.nan,
+            "angle_of_repose_views_deg": gauss,
+            "angle_of_repose_line_deg": float(np.mean(line)),
+            "angle_of_repose_line_views_deg": line,
+            "pile_height_mm": 1e3 * float(np.mean(tops)),
+            "heap_mass_g": 1e3 * float(np.asarray(mass)[on_tray].sum()),
+            "left_in_funnel": int((x[:, 2] >= z_out - 0.5 * r).sum())}
 
 
 UNITS = {"angle_of_repose_deg": "deg", "angle_of_repose_views_deg": "deg",
@@ -176,7 +230,7 @@ UNITS = {"angle_of_repose_deg": "deg", "angle_of_repose_views_deg": "deg",
 # Command line
 # ----------------------------------------------------------------------------------
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="demwarp twin funnel",
+    p = common.OneLineParser(prog="demwarp twin funnel",
                                 description="ISO 4324 funnel angle of repose (Xie et al. 2021): "
                                             "Gaussian-fit and flank-line angles")
     common.add_common_arguments(p, PRESETS, default="paper")
@@ -185,8 +239,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _from_args(args) -> dict:
     params = common.parameters_from_args(args)
-    return run_funnel_batch([params], args.preset, args.seed, device=args.device,
-                            progress=args.progress)[0]
+    rec = run_funnel_batch([params], args.preset, args.seed, device=args.device,
+                           progress=args.progress)[0]
+    if args.out:
+        rec["files"] = [str(f) for f in write_outputs(rec, args.out)]
+    rec.pop("final", None)
+    return rec
 
 
 def summary(rec: dict) -> str:

@@ -412,7 +412,7 @@ def write_outputs(record: dict, directory) -> list:
 # Command line
 # ----------------------------------------------------------------------------------
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="demwarp twin heap",
+    p = common.OneLineParser(prog="demwarp twin heap",
                                 description="GranuHeap digital twin (static angle of repose)")
     common.add_common_arguments(p, PRESETS, default="paper")
     p.add_argument("--lift-speed", type=float, default=None, metavar="MM_S",

@@ -27,10 +27,12 @@ run_pair_impact(...)              -- two-sphere head-on impact, per-step history
 run_from_state(...)               -- run from an exact given particle state
 loose_packing_in_cylinder(...)    -- jittered loose lattice inside a z-cylinder
 hertz_pair_theory(...)            -- elastic Hertz t_c and max overlap (check)
-cylinder_mesh / disc_mesh / write_stl -- faceted walls as ASCII STL meshes
+cylinder_mesh / cone_mesh / disc_mesh / rectangle_mesh / write_stl
+                                  -- faceted walls as ASCII STL meshes
 run_mesh_from_state(...)          -- run a custom deck with STL mesh walls from a state
 heap_lift_from_state(...)         -- GranuHeap lift + settle with a moving mesh tube
 orifice_discharge_from_state(...) -- GranuFlow discharge through a mesh orifice plate
+funnel_discharge_from_state(...)  -- funnel heap: sliding gate, discharge, rest
 bed_height(positions, radii)      -- surface height of a bed (code independent)
 area_profile(positions, radii)    -- smoothed solid-area profile A(z)
 coordination_number(positions, radii) -- mean particle-particle contacts
@@ -129,11 +131,14 @@ __all__ = [
     "coordination_number",
     "MEASURED_BED_3000",
     "cylinder_mesh",
+    "cone_mesh",
     "disc_mesh",
+    "rectangle_mesh",
     "write_stl",
     "run_mesh_from_state",
     "heap_lift_from_state",
     "orifice_discharge_from_state",
+    "funnel_discharge_from_state",
 ]
 
 # Settled-bed reference numbers measured with this module (see the docstring).
@@ -200,6 +205,12 @@ def _particle_arrays(positions, radii):
     if len(pos) == 0:
         raise ValueError("no particles")
     return pos, np.broadcast_to(np.asarray(radii, dtype=np.float64), (len(pos),)).copy()
+
+
+def _wall_types(wall_material) -> tuple[int, int]:
+    """(atom types in the data file, the walls' type): walls share the particles' type 1
+    unless they have a material of their own (type 2)."""
+    return (1, 1) if wall_material is None else (2, 2)
 
 
 def _deck_head(skin, dt, youngs, poisson, restitution, mu_s, mu_r, ced,
@@ -633,8 +644,7 @@ def run_from_state(positions, radii, density, velocities=None, *, youngs, poisso
     steps = int(steps)
     if steps < 0 or dt <= 0 or skin <= 0:
         raise ValueError("steps >= 0, dt > 0 and skin > 0 are required")
-    ntypes = 1 if wall_material is None else 2
-    wall_type = 1 if wall_material is None else 2
+    ntypes, wall_type = _wall_types(wall_material)
     lines = [
         *_deck_head(skin, dt, youngs, poisson, restitution, mu_s, mu_r, ced, wall_material),
         *_wall_lines(walls, wall_type),
@@ -890,25 +900,38 @@ def cylinder_mesh(radius, z0, z1, *, n_facets=180, max_dz=None, center=(0.0, 0.0
     ``n_facets`` planar facets around (apothem ``radius``), cut into rows no
     taller than ``max_dz`` (default 2 facet widths) to keep triangles compact.
     """
-    radius, z0, z1 = float(radius), float(z0), float(z1)
-    if not (radius > 0 and z1 > z0 and n_facets >= 3):
-        raise ValueError("need radius > 0, z1 > z0, n_facets >= 3")
+    return cone_mesh(radius, radius, z0, z1, n_facets=n_facets, max_dz=max_dz, center=center)
+
+
+def cone_mesh(radius, top_radius, z0, z1, *, n_facets=180, max_dz=None, center=(0.0, 0.0)):
+    """Triangles (M, 3, 3) of the lateral surface of a z-axis cone frustum: radius
+    ``radius`` at z0, ``top_radius`` at z1 (:meth:`demwarp.model.Wall.cone`'s shell; a
+    funnel or hopper).  Equal radii give :func:`cylinder_mesh`.
+
+    ``n_facets`` planar trapezoid strips around, each tangent to the analytic cone along
+    its middle generator (apothem = the cone's radius at every height), cut into rows no
+    taller than ``max_dz`` (default 2 facet widths at the wider end).
+    """
+    r0, r1, z0, z1 = float(radius), float(top_radius), float(z0), float(z1)
+    if not (r0 > 0 and r1 > 0 and z1 > z0 and n_facets >= 3):
+        raise ValueError("need radius > 0, top_radius > 0, z1 > z0, n_facets >= 3")
     n = int(n_facets)
-    rv = radius / math.cos(math.pi / n)
-    width = 2.0 * rv * math.sin(math.pi / n)
+    cos = math.cos(math.pi / n)
+    width = 2.0 * (max(r0, r1) / cos) * math.sin(math.pi / n)
     dz = 2.0 * width if max_dz is None else float(max_dz)
     nz = max(1, int(math.ceil((z1 - z0) / dz - 1e-9)))
     th = 2.0 * math.pi * np.arange(n + 1) / n
-    px = center[0] + rv * np.cos(th)
-    py = center[1] + rv * np.sin(th)
     zs = np.linspace(z0, z1, nz + 1)
+    rv = (r0 + (r1 - r0) * (zs - z0) / (z1 - z0)) / cos if r1 != r0 else np.full(nz + 1, r0 / cos)
     tris = []
     for k in range(nz):
+        px0, py0 = center[0] + rv[k] * np.cos(th), center[1] + rv[k] * np.sin(th)
+        px1, py1 = center[0] + rv[k + 1] * np.cos(th), center[1] + rv[k + 1] * np.sin(th)
         for i in range(n):
-            a = (px[i], py[i], zs[k])
-            b = (px[i + 1], py[i + 1], zs[k])
-            c = (px[i + 1], py[i + 1], zs[k + 1])
-            d = (px[i], py[i], zs[k + 1])
+            a = (px0[i], py0[i], zs[k])
+            b = (px0[i + 1], py0[i + 1], zs[k])
+            c = (px1[i + 1], py1[i + 1], zs[k + 1])
+            d = (px1[i], py1[i], zs[k + 1])
             tris.append((a, b, c))
             tris.append((a, c, d))
     return np.array(tris, dtype=np.float64)
@@ -949,6 +972,31 @@ def disc_mesh(radius, hole=0.0, *, z=0.0, n_facets=180, center=(0.0, 0.0), ratio
     return np.array(tris, dtype=np.float64)
 
 
+def rectangle_mesh(width, height, *, z=0.0, center=(0.0, 0.0), max_side=None):
+    """Triangles (M, 3, 3) of a flat horizontal rectangle at ``z``: ``width`` along x,
+    ``height`` along y, centred on ``center`` (a gate or a plate,
+    :meth:`demwarp.model.Wall.rectangle` with normal z and tangent x), cut into a grid
+    of cells no longer than ``max_side`` (default: 1/6 of the longer side), two
+    triangles each."""
+    width, height = float(width), float(height)
+    if not (width > 0 and height > 0):
+        raise ValueError("need width > 0 and height > 0")
+    side = max(width, height) / 6.0 if max_side is None else float(max_side)
+    nx = max(1, int(math.ceil(width / side - 1e-9)))
+    ny = max(1, int(math.ceil(height / side - 1e-9)))
+    xs = center[0] + np.linspace(-0.5 * width, 0.5 * width, nx + 1)
+    ys = center[1] + np.linspace(-0.5 * height, 0.5 * height, ny + 1)
+    z = float(z)
+    tris = []
+    for i in range(nx):
+        for j in range(ny):
+            a, b = (xs[i], ys[j], z), (xs[i + 1], ys[j], z)
+            c, d = (xs[i + 1], ys[j + 1], z), (xs[i], ys[j + 1], z)
+            tris.append((a, b, c))
+            tris.append((a, c, d))
+    return np.array(tris, dtype=np.float64)
+
+
 def write_stl(path, triangles, name="mesh"):
     """Write triangles (M, 3, 3) as an ASCII STL file (17 significant digits)."""
     t = np.asarray(triangles, dtype=np.float64).reshape(-1, 3, 3)
@@ -973,15 +1021,16 @@ _MESH_WALL = "fix meshwalls all wall/gran model hertz tangential history rolling
 def run_mesh_from_state(positions, radii, density, velocities=None, *, youngs, poisson,
                         restitution, mu_s, mu_r, ced, dt, box, skin, meshes, body,
                         walls=(), gravity=True, angular_velocities=None,
-                        curvature=None, dump_final=True, workdir=None,
+                        curvature=None, wall_material=None, dump_final=True, workdir=None,
                         timeout=None) -> dict:
     """Run a custom LIGGGHTS deck with STL mesh walls from an exact particle state.
 
     As :func:`run_from_state` (same data file, material block, pair style,
-    integrator and gravity; walls share the particle material, type 1, and
-    have no cohesion), plus ``meshes``: a sequence of ``(name, triangles)``
-    written to ``name.stl`` and loaded as ``fix name all mesh/surface file
-    name.stl type 1`` (``curvature`` in degrees if given), all in one
+    integrator and gravity; walls share the particle material, type 1, unless
+    ``wall_material`` gives them their own, type 2, as there; no wall cohesion),
+    plus ``meshes``: a sequence of ``(name, triangles)`` written to
+    ``name.stl`` and loaded as ``fix name all mesh/surface file name.stl type
+    1`` (or 2; ``curvature`` in degrees if given), all in one
     ``fix meshwalls ... wall/gran ... mesh`` (hertz, tangential history,
     rolling_friction cdt).  ``walls`` adds primitive walls (see run_from_state).
     ``body`` is the rest of the deck (text): computes, thermo, ``fix
@@ -1005,11 +1054,13 @@ def run_mesh_from_state(positions, radii, density, velocities=None, *, youngs, p
         if not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*", nm):
             raise ValueError(f"bad mesh name {nm!r}")
     curv = "" if curvature is None else f" curvature {_f(curvature)}"
+    ntypes, wall_type = _wall_types(wall_material)
     lines = [
-        *_deck_head(skin, dt, youngs, poisson, restitution, mu_s, mu_r, ced),
-        *[f"fix {nm} all mesh/surface file {nm}.stl type 1{curv}" for nm, _ in meshes],
+        *_deck_head(skin, dt, youngs, poisson, restitution, mu_s, mu_r, ced, wall_material),
+        *[f"fix {nm} all mesh/surface file {nm}.stl type {wall_type}{curv}"
+          for nm, _ in meshes],
         _MESH_WALL.format(n=len(meshes), names=" ".join(nm for nm, _ in meshes)),
-        *_wall_lines(walls, 1),
+        *_wall_lines(walls, wall_type),
         "fix integr all nve/sphere",
     ]
     if gravity:
@@ -1024,7 +1075,7 @@ def run_mesh_from_state(positions, radii, density, velocities=None, *, youngs, p
         for nm, tr in meshes:
             write_stl(os.path.join(wd, f"{nm}.stl"), tr, nm)
         _write_data(os.path.join(wd, "data.txt"), pos, rad, density, velocities,
-                    angular_velocities, b, 1)
+                    angular_velocities, b, ntypes)
         info = _run_deck(wd, deck, timeout)
         if dump_final:
             out.update(_read_final_dump(os.path.join(wd, "final.dump"), n))
@@ -1051,6 +1102,31 @@ def _markers(text: str, key: str) -> list[list[float]]:
         if s and s[0] == key:
             out.append([float(v) for v in s[1:]])
     return out
+
+
+def _settle_loop(chunk: int, nmax: int, rest_energy: float, check_first: bool = False) -> str:
+    """Deck lines: run ``chunk`` steps at a time, at most ``nmax`` times, until the
+    kinetic energy per particle ``v_kepp`` is below ``rest_energy``; then print
+    ``RESTSTOP step kepp``.  ``check_first``: test before each chunk (the state the
+    previous run ended in counts), as :func:`twins.common.settle_until_rest` does."""
+    test = f'if "${{kepp}} < {_f(rest_energy)}" then "jump SELF rested"'
+    run = f"run {int(chunk)}"
+    return "\n".join([f"variable b loop {int(nmax)}", "label settleloop",
+                      *((test, run) if check_first else (run, test)),
+                      "next b", "jump SELF settleloop", "label rested",
+                      'print "RESTSTOP ${stepnow} ${kepp}"', ""])
+
+
+def _rest_result(res: dict, rest_energy: float) -> dict:
+    """``res`` with ``steps_rest``, ``ke_per_particle`` and ``rested`` read from the
+    deck's RESTSTOP marker (:func:`_settle_loop`)."""
+    rest = _markers(res["stdout"], "RESTSTOP")
+    if not rest:
+        raise LiggghtsError("the deck did not print its RESTSTOP marker")
+    s_rest, kepp = rest[-1]
+    res.update({"steps_rest": int(s_rest), "ke_per_particle": float(kepp),
+                "rested": bool(kepp < rest_energy)})
+    return res
 
 
 def heap_lift_from_state(positions, radii, density, velocities=None, angular_velocities=None,
@@ -1112,30 +1188,19 @@ jump SELF liftloop
 label lifted
 print "LIFTSTOP ${{stepnow}} ${{clr}} ${{tz}}"
 variable vlift equal 0.0
-variable b loop {nmax}
-label settleloop
-run {chunk}
-if "${{kepp}} < {_f(rest_energy)}" then "jump SELF rested"
-next b
-jump SELF settleloop
-label rested
-print "RESTSTOP ${{stepnow}} ${{kepp}}"
-"""
+{_settle_loop(chunk, nmax, rest_energy)}"""
     res = run_mesh_from_state(positions, radii, density, velocities, youngs=youngs,
                               poisson=poisson, restitution=restitution, mu_s=mu_s, mu_r=mu_r,
                               ced=ced, dt=dt, box=box, skin=skin, meshes=meshes, body=body,
                               angular_velocities=angular_velocities, workdir=workdir,
                               timeout=timeout)
     lift = _markers(res["stdout"], "LIFTSTOP")
-    rest = _markers(res["stdout"], "RESTSTOP")
-    if not lift or not rest:
-        raise LiggghtsError("heap deck did not print its LIFTSTOP / RESTSTOP markers")
+    if not lift:
+        raise LiggghtsError("heap deck did not print its LIFTSTOP marker")
     s_clear, cleared, tz = lift[-1]
-    s_rest, kepp = rest[-1]
     res.update({"cleared": bool(cleared > 0), "steps_cleared": int(s_clear),
-                "lift_height": float(tz), "steps_rest": int(s_rest),
-                "ke_per_particle": float(kepp), "rested": bool(kepp < rest_energy)})
-    return res
+                "lift_height": float(tz)})
+    return _rest_result(res, rest_energy)
 
 
 def orifice_discharge_from_state(positions, radii, density, velocities=None,
@@ -1190,3 +1255,70 @@ run {int(record_steps)}
     res.update({"time_s": th["Step"] * float(dt), "discharged_kg": m0 - th[key],
                 "atoms_t": th["Atoms"].astype(int), "fill_mass_kg": m0})
     return res
+
+
+def funnel_discharge_from_state(positions, radii, density, velocities=None,
+                                angular_velocities=None, *, youngs, poisson, restitution,
+                                mu_s, mu_r, ced, wall_material=None, dt, skin,
+                                outlet_radius, top_radius, cone_height, outlet_height,
+                                collar_length, tray_radius, gate_z, gate_width, gate_speed,
+                                gate_steps, discharge_steps, rest_energy, check_steps,
+                                max_rest_steps, box, n_facets=180, mesh_dz=None,
+                                workdir=None, timeout=None) -> dict:
+    """ISO 4324 funnel heap from a filled, gated funnel, in LIGGGHTS (the funnel twin's
+    procedure from the moment its gate starts to slide, :mod:`twins.funnel`).
+
+    Geometry (all meshes, of ``wall_material`` if given, else the particles'): the tray
+    a flat disc of ``tray_radius`` at z = 0 (:func:`disc_mesh`); the funnel a cone
+    frustum of ``outlet_radius`` at ``outlet_height`` widening to ``top_radius``
+    ``cone_height`` above it (:func:`cone_mesh`); the collar a cylinder of
+    ``top_radius`` and ``collar_length`` on top of it (:func:`cylinder_mesh`); the gate
+    a square of side ``gate_width`` centred on the axis at ``gate_z``
+    (:func:`rectangle_mesh`).  Particles that leave ``box`` are lost (the sink; the box
+    must hold the gate's whole travel).
+
+    Procedure: the gate slides along +x at ``gate_speed`` [m/s] for ``gate_steps``
+    steps (``fix move/mesh linear``) and then stops; the run lasts ``discharge_steps``
+    in all; then the kinetic energy per particle (translation + rotation) is tested
+    against ``rest_energy`` [J] and the run goes on ``check_steps`` at a time, at most
+    ``max_rest_steps``, until it is below (the twin's
+    :func:`twins.common.settle_until_rest`, which tests before its first step).
+
+    Returns :func:`run_mesh_from_state`'s dict plus ``rested`` (bool), ``steps_rest``
+    (step of the test that passed, else the last), ``ke_per_particle`` at the end and
+    ``gate_travel`` [m].
+    """
+    gate_steps, discharge_steps = int(gate_steps), int(discharge_steps)
+    if not 0 <= gate_steps <= discharge_steps:
+        raise ValueError("need 0 <= gate_steps <= discharge_steps")
+    chunk = int(check_steps)
+    nmax = max(1, int(math.ceil(int(max_rest_steps) / chunk)))
+    z_top = float(outlet_height) + float(cone_height)
+    meshes = [
+        ("tray", disc_mesh(tray_radius, n_facets=n_facets)),
+        ("funnel", cone_mesh(outlet_radius, top_radius, outlet_height, z_top,
+                             n_facets=n_facets, max_dz=mesh_dz)),
+        ("collar", cylinder_mesh(top_radius, z_top, z_top + float(collar_length),
+                                 n_facets=n_facets, max_dz=mesh_dz)),
+        ("gate", rectangle_mesh(gate_width, gate_width, z=gate_z)),
+    ]
+    slide = [f"fix slide all move/mesh mesh gate linear {_f(gate_speed)} 0.0 0.0",
+             f"run {gate_steps}", "unfix slide"] if gate_steps > 0 else []
+    rest = [f"run {discharge_steps - gate_steps}"] if discharge_steps > gate_steps else []
+    body = "\n".join([
+        "compute erot all erotate/sphere",
+        "variable kepp equal (ke+c_erot)/atoms",
+        "variable stepnow equal step",
+        "thermo_style custom step atoms ke c_erot v_kepp cpu",
+        f"thermo {chunk}",
+        "thermo_modify lost ignore norm no format float %.10g",
+        *slide, *rest,
+        _settle_loop(chunk, nmax, rest_energy, check_first=True),
+    ])
+    res = run_mesh_from_state(positions, radii, density, velocities, youngs=youngs,
+                              poisson=poisson, restitution=restitution, mu_s=mu_s, mu_r=mu_r,
+                              ced=ced, dt=dt, box=box, skin=skin, meshes=meshes, body=body,
+                              angular_velocities=angular_velocities,
+                              wall_material=wall_material, workdir=workdir, timeout=timeout)
+    res["gate_travel"] = float(gate_speed) * gate_steps * float(dt)
+    return _rest_result(res, rest_energy)

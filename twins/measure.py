@@ -1076,7 +1076,17 @@ def gaussian_profile_angle(u, height) -> dict:
 
     half = 0.5 * (u.max() - u.min())
     start = (0.0, h.max() * half, half, float(u[np.argmax(h)]))
-    (y0, a, w, xc), _ = curve_fit(gauss, u, h, p0=start, maxfev=20000)
+    # bounded (a positive hump, centred on the profile, no narrower than two columns and
+    # no wider than twice the profile): an unbounded fit of a flat, tray-wide heap can
+    # run off to a vanishing width
+    step = float(np.min(np.diff(u))) if len(u) > 1 else 1e-6
+    lower = (-h.max(), 0.0, 2 * step, float(u.min()))
+    upper = (h.max(), np.inf, 4 * half, float(u.max()))
+    try:
+        (y0, a, w, xc), _ = curve_fit(gauss, u, h, p0=start, bounds=(lower, upper),
+                                      maxfev=20000)
+    except RuntimeError:
+        raise ValueError("the Gaussian fit of the profile did not converge") from None
     slope = abs(4.0 * a / (w * w * math.sqrt(2.0 * math.e * math.pi)))
     return {"angle_deg": math.degrees(math.atan(slope)), "y0": float(y0), "A": float(a),
             "w": float(abs(w)), "xc": float(xc)}
@@ -1100,4 +1110,27 @@ def flank_line_angle(u, height, lo: float = 0.2, hi: float = 0.8) -> float:
             slopes.append(abs(np.polyfit(us[band], hs[band], 1)[0]))
     if not slopes:
         raise ValueError("no flank points between the given fractions of the height")
+    return math.degrees(math.atan(float(np.mean(slopes))))
+
+
+def edge_band_angle(u, height, half_base: float, near: float, far: float) -> float:
+    """The angle [deg] of straight lines fitted to a profile's points that lie between
+    ``near`` and ``far`` [m] in from the edges of its base (half width ``half_base``):
+    the mean |slope| of the two sides' fits (a side with fewer than 2 filled points in
+    its band is left out).  The sandglass's AoR (Adilet 2021: edge points up to 30 mm
+    in from the inner vessel's edge, on each side of 4 views)."""
+    u = np.asarray(u, float)
+    h = np.asarray(height, float)
+    b = _positive("half_base", half_base)
+    if not 0 <= near < far:
+        raise ValueError(f"the band needs 0 <= near < far, got {near!r}, {far!r}")
+    inward = b - np.abs(u)
+    band = (inward >= near) & (inward <= far) & (h > 0)
+    slopes = []
+    for side in (u < 0, u > 0):
+        pick = band & side
+        if pick.sum() >= 2:
+            slopes.append(abs(np.polyfit(u[pick], h[pick], 1)[0]))
+    if not slopes:
+        raise ValueError("no profile points in the band from the edges")
     return math.degrees(math.atan(float(np.mean(slopes))))

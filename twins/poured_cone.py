@@ -160,8 +160,30 @@ def run_cone_batch(parameter_sets, preset="tiny", seeds=0, *, device=None,
             angle_of_repose_views_deg=angles.tolist(),
             angle_of_repose_std_deg=float(angles.std(ddof=1)),
             pile_height_mm=float(1e3 * heights.mean()), heap_mass_g=1e3 * mass,
-            plate_radius_mm=1e3 * R))
+            plate_radius_mm=1e3 * R,
+            final={"positions": x, "radii": r,
+                   "walls": [Wall.disc([0, 0, 0], [0, 0, 1], R, name="plate")]}))
     return out
+
+
+def write_outputs(record: dict, directory) -> list:
+    """``--out``: a figure of the heap from the side with the angle's cone drawn on it
+    (height over the plate's radius), the heap and the plate as VTK."""
+    fin = record["final"]
+    R = record["plate_radius_mm"]
+
+    def draw(axes):
+        (side,) = axes
+        common.draw_side_view(side, fin["positions"], fin["radii"])
+        H = record["pile_height_mm"]
+        side.plot([-R, 0, R], [0, H, 0], "r-", lw=1.5,
+                  label=f"{record['angle_of_repose_deg']:.1f} deg (height over radius)")
+        side.set_ylim(0, 1.3 * max(H, side.get_ylim()[1]))
+        side.legend(fontsize=8, loc="upper right")
+        side.set_title("the heap at rest (x-z)", fontsize=9)
+
+    return common.write_rig_outputs(record, directory, "poured_cone", fin["walls"], draw,
+                                    panels=1, extent=1e-3 * R)
 
 
 UNITS = {"angle_of_repose_deg": "deg", "angle_of_repose_views_deg": "deg",
@@ -199,7 +221,7 @@ def rolling_friction_search(params, target_deg: float, preset="tiny", seed: int 
 # Command line
 # ----------------------------------------------------------------------------------
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="demwarp twin poured-cone",
+    p = common.OneLineParser(prog="demwarp twin poured-cone",
                                 description="Kratos DEMPack poured angle of repose (a funnel "
                                             "lifted off a plate)")
     common.add_common_arguments(p, PRESETS, default="paper")
@@ -218,8 +240,12 @@ def _from_args(args) -> dict:
                                       device=args.device, progress=args.progress)
         return {"twin": TWIN_NAME, "status": "ok" if res["mu_r"] is not None else "not reached",
                 "preset": args.preset, "seed": args.seed, "search": res}
-    return run_cone_batch([params], args.preset, args.seed, device=args.device,
-                          progress=args.progress)[0]
+    rec = run_cone_batch([params], args.preset, args.seed, device=args.device,
+                         progress=args.progress)[0]
+    if args.out:
+        rec["files"] = [str(f) for f in write_outputs(rec, args.out)]
+    rec.pop("final", None)
+    return rec
 
 
 def summary(rec: dict) -> str:
