@@ -83,12 +83,22 @@ def long_name(key: str) -> str:
 # ------------------------------------------------------------------------------ samples
 def sample_table(spec: StudySpec, limit: int | None = None):
     """The study's samples: design rows x replicate seeds, as (inputs n x d, names,
-    seeds); the first ``limit`` of them if given."""
+    seeds); the first ``limit`` of them if given.  A design point that recurs (the
+    centre points of a response-surface design) takes new seeds at each recurrence, the
+    k-th its seeds + k (max seed + 1), so that replicates are runs of their own and
+    their spread is the pure error, not zero."""
     X, names = spec.sample()
     X = np.asarray(X, float)
     seeds = np.asarray(spec.seeds, int)
     Xs = np.repeat(X, len(seeds), axis=0)
-    ss = np.tile(seeds, len(X))
+    seen: dict[bytes, int] = {}
+    shift = []
+    for row in X:
+        key = np.ascontiguousarray(row).tobytes()
+        shift.append(seen.get(key, 0))
+        seen[key] = shift[-1] + 1
+    ss = (np.tile(seeds, len(X))
+          + np.repeat(np.asarray(shift, int), len(seeds)) * (int(seeds.max()) + 1))
     if limit is not None:
         if limit < 1:
             raise ValueError(f"--limit must be >= 1, got {limit!r}")

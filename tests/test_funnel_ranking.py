@@ -24,11 +24,10 @@ the same ranges), 3-5 particles high on the 100 mm tray, and 10-30 % of the 53 g
 over its rim, so the heap's base is the tray and its height measures the angle, as ISO 4324
 does (tan alpha = 2 h / d): that is the measure asserted.  The flank-line fit sees only a
 few particle layers (between 20 and 80 % of 11-18 mm), so its spread is 2.3 times larger;
-only its mu_s effect is beyond 3 SE at 2 seeds, and its gamma effect is within noise (4
-seeds a level would resolve mu_r; gamma's ~1 deg would need 20 or more).  Xie's
-Gaussian fit (twins.measure.gaussian_profile_angle) raises on flat profiles and would abort
-the batch: it is made NaN here (a twin bug, reported, not fixed in this test).  The ranking
-mu_s > mu_r differs from Xie's mu_r > mu_s: over these ranges demwarp's CDT rolling
+only its mu_s effect is beyond 3 SE at 2 seeds, and its gamma effect is within noise (about 4
+seeds a level would bring mu_r's beyond 3 SE).  Xie's
+Gaussian fit raised on such flat profiles when this was measured (commit 5426b2b; the
+measurement wrapped it as NaN); since 36870bf the twin gives NaN for those views itself.  The ranking mu_s > mu_r differs from Xie's mu_r > mu_s: over these ranges demwarp's CDT rolling
 friction moves the tiny heap much less than EDEM's did (Xie: +11 deg from mu_r 0 to 0.1,
 here +4 deg), while mu_s moves it more (Xie +3, here +7).
 
@@ -43,7 +42,7 @@ import math
 import numpy as np
 import pytest
 
-from twins import funnel, measure
+from twins import funnel
 
 pytestmark = [pytest.mark.xdist_group("funnel"), pytest.mark.slow]
 
@@ -51,15 +50,6 @@ CENTRE = {"mu_r": 0.05, "mu_s": 0.36, "surface_energy": 0.008}
 RANGES = {"mu_r": (0.0, 0.1), "mu_s": (0.2, 0.52), "surface_energy": (0.0, 0.016)}
 HELD = {"restitution": 0.55, "wall_restitution": 0.6, "wall_mu_s": 0.45, "wall_mu_r": 0.125}
 SEEDS = (0, 1)
-
-
-def _fit_or_nan(fit):
-    def wrapped(u, height):
-        try:
-            return fit(u, height)
-        except RuntimeError:            # curve_fit gave up: a heap too flat for a Gaussian
-            return {"angle_deg": math.nan}
-    return wrapped
 
 
 @pytest.fixture(scope="module")
@@ -70,9 +60,7 @@ def cells():
             for seed in SEEDS:
                 sets.append({**HELD, **CENTRE, f: value})
                 keys.append((f, level, seed))
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(measure, "gaussian_profile_angle", _fit_or_nan(measure.gaussian_profile_angle))
-        recs = funnel.run_funnel_batch(sets, "tiny", [k[2] for k in keys])
+    recs = funnel.run_funnel_batch(sets, "tiny", [k[2] for k in keys])
     out = {}
     for (f, level, _), rec in zip(keys, recs):
         out.setdefault((f, level), []).append(rec)

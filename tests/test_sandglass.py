@@ -1,6 +1,5 @@
 """The Adilet 2021 sandglass twin: its measures on known signals and shapes, the seed's
-fill, and at ``tiny`` the signs of the seed's CCD (DM falls, DT and H rise with the
-particle-particle mu_s and mu_r)."""
+fill, and its records at ``tiny``."""
 
 import math
 
@@ -50,15 +49,19 @@ def test_the_seeds_fill():
 
 
 @pytest.fixture(scope="module")
-def ccd_corners():
-    """The seed's CCD factors mu_s (A) and mu_r (B) at low and high levels, e 0.4."""
-    sets = [{"mu_s": a, "mu_r": b, "restitution": 0.4} for a in (0.2, 0.6)
-            for b in (0.05, 0.25)]
-    return sets, sandglass.TWIN.run_batch(sets, preset="tiny", seeds=[0] * len(sets))
+def corners():
+    """Two corners of the seed's CCD: mu_s (A) and mu_r (B) both low, both high (e 0.4).
+    Their differences are not asserted: at ``tiny`` the upper vessel's dead zone is only
+    about 3 diameters wide and the pile 2 high, so the seed-to-seed spread (measured
+    with 3 seeds at the 4 corners: DM 0.5 g, AoR 2-4 deg, H 0.5 mm) hides the CCD's
+    effects; they are shown at ``small`` on a GPU (README)."""
+    sets = [{"mu_s": 0.2, "mu_r": 0.05, "restitution": 0.4},
+            {"mu_s": 0.6, "mu_r": 0.25, "restitution": 0.4}]
+    return sets, sandglass.TWIN.run_batch(sets, preset="tiny", seeds=[0, 0])
 
 
-def test_records(ccd_corners):
-    sets, recs = ccd_corners
+def test_records(corners):
+    sets, recs = corners
     assert TWINS["sandglass"] is sandglass.TWIN
     for rec in recs:
         assert rec["status"] == "ok", rec["reason"]
@@ -72,10 +75,10 @@ def test_records(ccd_corners):
     assert flat["angle_of_repose_views_deg"][2] == "view"
 
 
-def test_out_writes_the_figure_and_vtk(ccd_corners, tmp_path):
+def test_out_writes_the_figure_and_vtk(corners, tmp_path):
     from demwarp import io
 
-    rec = ccd_corners[1][0]
+    rec = corners[1][0]
     paths = sandglass.write_outputs(rec, tmp_path)
     assert [p.name for p in paths] == ["sandglass.png", "sandglass.vtu", "sandglass_walls.vtu"]
     assert len(io.read_snapshot(paths[1])["radius"]) == len(rec["final"]["radii"])

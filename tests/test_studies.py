@@ -351,3 +351,21 @@ def test_screen_path_and_held_parameters(fake, tmp_path, capsys):
     figures = {p.name for p in (tmp_path / "bbd" / "anova" / "figures").glob("*.png")}
     assert {"angle_deg_effects.png", "angle_deg_interaction.png",
             "angle_deg_surface.png", "angle_deg_diagnostics.png"} <= figures
+
+
+def test_recurring_design_points_take_seeds_of_their_own():
+    """Centre points replicate the procedure: each recurrence runs with new seeds, so
+    the pure error of a response-surface fit is a real spread, not zero."""
+    root = Path(__file__).resolve().parents[1]
+    spec = designs.StudySpec.from_toml(root / "examples" / "response-surface"
+                                       / "sandglass-ccd.toml")
+    spec = designs.StudySpec.from_dict({**spec.to_dict(), "seeds": [0, 1]})
+    X, names, seeds = runner.sample_table(spec)
+    assert len(X) == 40
+    pairs = {(tuple(np.round(x, 9)), s) for x, s in zip(X, seeds)}
+    assert len(pairs) == 40                                     # no run twice
+    centre = np.all(np.isclose(X, [0.3, 0.15, 0.4]), axis=1)
+    assert sorted(seeds[centre]) == list(range(12))              # 6 centres x 2 seeds
+    # a design without recurring points keeps its seeds
+    grid = designs.jenkins2024("heap", "tiny")
+    assert set(runner.sample_table(grid)[2]) == set(grid.seeds)

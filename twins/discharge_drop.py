@@ -15,7 +15,8 @@ The drum and the plate are PLA or acrylic.  Measured:
 - ``collision_height_mm`` CH: the mean of the 36 highest points that rebounding
   particles reach, above the rig's floor (the plate's lower edge).  Each sample of the
   record window finds the particles moving up in free flight below the drum, and the apex
-  of each, z + v_z^2 / 2g; a particle's highest apex counts once.
+  of each, z + v_z^2 / 2g; a particle's highest apex counts once (with fewer rebounds
+  than that, CH is their mean and the record says so).
 
 The seed's targets (Table 7): PLA DT 60 s, CH 235 mm; acrylic DT 140 s, CH 250 mm; its
 CCD (Table 8) varies the particle-material mu_s 0.15-0.35 (``wall_mu_s``), mu_r
@@ -23,14 +24,18 @@ CCD (Table 8) varies the particle-material mu_s 0.15-0.35 (``wall_mu_s``), mu_r
 particle-particle values of the sandglass (mu_s 0.30, mu_r 0.05, e 0.58).
 
 The seed's Fig. 8 has no dimensions in its text.  This twin's (preset fields): a drum of
-radius 50 mm whose axis is 0.45 m above the floor; the container's vertical walls stand
-on the drum 40 mm either side of its axis, the right one ending ``hole`` (10 mm) above
-the drum, which is the hole the plug closes; above 60 deg hopper walls it widens to
-200 mm; the collision plate, 300 mm long, rises from the floor at 30 deg under the drum's
+radius 50 mm whose axis is 0.45 m above the floor; the container's walls stand on the
+drum 15 mm either side of its axis, where its surface slopes at 17 deg, less than an
+angle of repose, so that the material does not run out by gravity but is carried out by
+the drum's friction (the seed's DT falls twelvefold as mu_s rises from 0.15 to 0.35); the
+right wall ends ``hole`` (10 mm) above the drum, which is the hole the plug closes; above
+60 deg hopper walls the container widens to 200 mm; the collision plate, 300 mm long, rises from the floor at 30 deg under the drum's
 discharge side, its centre below the point where the drum's surface turns downwards.
-Every part uses the set's particle-wall values; the drum and the plate are of
-``rig_material`` (PLA or acrylic, the seed's Table 1), the container and the side plates
-acrylic.  Particles that leave the plate are removed.
+The drum and the plate are of ``rig_material`` (PLA or acrylic, the seed's Table 1) and
+take the set's particle-wall values (the CCD's factors); the container and the side
+plates are acrylic, and with a PLA rig they keep the seed's particle-acrylic calibration
+(Table 10: mu_s 0.266, mu_r 0.08, e 0.531), as the seed's EDEM model gives every
+material pair its own values.  Particles that leave the plate are removed.
 """
 
 from __future__ import annotations
@@ -38,7 +43,7 @@ from __future__ import annotations
 import argparse
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -56,6 +61,9 @@ G = 9.81
 TARGETS = {"pla": {"discharge_time_s": 60.0, "collision_height_mm": 235.0},
            "acrylic": {"discharge_time_s": 140.0, "collision_height_mm": 250.0}}
 """The seed's lab targets (Table 7, the mean of five tests) for each rig material."""
+ACRYLIC_VALUES = {"wall_mu_s": 0.266, "wall_mu_r": 0.08, "wall_restitution": 0.531}
+"""The seed's particle-acrylic calibration (Table 10), which the acrylic container and
+side plates keep while a PLA drum and plate are calibrated."""
 SANDGLASS_OPTIMUM = {"mu_s": 0.30, "mu_r": 0.05, "restitution": 0.58}
 """The seed's particle-particle calibration by the sandglass (Table 6), which its
 discharge-drop CCD holds."""
@@ -80,15 +88,15 @@ class DropPreset(common.Preset):
     drum_radius: float = 0.050
     drum_height: float = 0.45
     rpm: float = 10.0
-    half_width: float = 0.040
+    half_width: float = 0.015
     hole: float = 0.010
     hopper_half_width: float = 0.100
     plate_length: float = 0.30
     plate_angle: float = 30.0
     rig_material: str = "pla"
     settle_s: float = 1.5
-    startup_s: float = 2.0
-    record_s: float = 10.0
+    startup_s: float = 1.5
+    record_s: float = 5.0
     sample_s: float = 0.005
     top_points: int = 36
 
@@ -106,14 +114,14 @@ PRESETS = {
                         "softer (Y 5e6 Pa), the seed's 50 mm gap, a drum of 35 mm",
                         adilet_distribution(2.0e-3, 4.5e-3), dt=2.0e-5, check_s=0.02,
                         fill_mass=0.200, drum_radius=0.035, drum_height=0.25,
-                        half_width=0.028, hole=0.009, hopper_half_width=0.050,
+                        half_width=0.0105, hole=0.009, hopper_half_width=0.050,
                         plate_length=0.18, settle_s=0.8, startup_s=1.0, record_s=3.0,
                         density=1575.0, youngs=5.0e6, poisson=0.25),
     "tiny": DropPreset("tiny", "25 g of the seed's classes 2.5-4.5 mm (about 760 spheres), "
                        "soft (Y 5e6 Pa), between plates 20 mm apart, a drum of 25 mm: for "
                        "tests and a laptop in half a minute", adilet_distribution(2.5e-3, 4.5e-3),
                        dt=3.0e-5, check_s=0.02, fill_mass=0.025, gap=0.020,
-                       drum_radius=0.025, drum_height=0.14, half_width=0.020, hole=0.008,
+                       drum_radius=0.025, drum_height=0.14, half_width=0.0085, hole=0.008,
                        hopper_half_width=0.020, plate_length=0.10, settle_s=0.35,
                        startup_s=0.45, record_s=1.0, top_points=12, density=1575.0,
                        youngs=5.0e6, poisson=0.25),
@@ -209,6 +217,11 @@ def run_drop_batch(parameter_sets, preset="tiny", seeds=0, *, device=None,
                             [A - margin, 0.5 * p.gap - margin], rng)
         top = float(x[:, 2].max()) + d.max()
         walls = rig_walls(p, top, open_at, float(d.min()), float(d.max()))
+        if p.rig_material != "acrylic":
+            # the acrylic parts keep the seed's calibrated particle-acrylic values; the
+            # set's particle-material values are the drum's and the plate's
+            fixed = common.wall_law(dict(params, **ACRYLIC_VALUES))
+            walls = [replace(w, law=fixed) if w.material is ACRYLIC else w for w in walls]
         rigs.append(walls)
         span = max(A, p.drum_radius + p.plate_length) + 0.05
         b.add_world(x, 0.5 * d, material=common.particle_material(p, params),
@@ -259,9 +272,11 @@ def run_drop_batch(parameter_sets, preset="tiny", seeds=0, *, device=None,
         status, reason = "ok", ""
         if rate <= 0:
             status, reason = "blocked", "nothing left the container in the record window"
+        elif len(tops) == 0:
+            status, reason = "no rebounds", "no particle rebounded from the plate"
         elif len(tops) < p.top_points:
-            status, reason = "blocked", (f"only {len(tops)} rebounds, fewer than the "
-                                         f"{p.top_points} CH averages")
+            reason = (f"CH is the mean of {len(tops)} rebounds, fewer than the preset's "
+                      f"{p.top_points}")
         out.append(common.make_record(
             TWIN_NAME, p, params, seed, simulated_s=sim.time, wall_s=wall_s,
             device=str(sim.device), n_particles=n, status=status, base=PRESETS["paper"],

@@ -148,6 +148,8 @@ def run_funnel_batch(parameter_sets, preset="tiny", seeds=0, *, device=None,
         reason = "" if status == "ok" else f"not at rest {p.settle_s:g} s after the discharge"
         if status == "ok" and left_in_funnel > 0.05 * p.count:
             status, reason = "blocked", f"{left_in_funnel} spheres stayed in the funnel"
+        elif measures["heap_mass_g"] == 0:
+            status, reason = "empty", "no sphere stayed on the tray"
         out.append(common.make_record(
             TWIN_NAME, p, params, seed, simulated_s=sim.time, wall_s=wall_s,
             device=str(sim.device), n_particles=int(p.count), status=status,
@@ -201,7 +203,7 @@ def heap_measures(x, r, mass, preset) -> dict:
     z_out, base = p.outlet_height, 2.0 * p.tray_radius
     on_tray = (x[:, 2] < z_out - 0.5 * r) & (np.hypot(x[:, 0], x[:, 1]) < p.tray_radius + r)
     gauss, line, tops = [], [], []
-    for k in range(int(p.views)):
+    for k in range(int(p.views) if on_tray.any() else 0):      # an empty tray: no angle
         img = measure.heap_silhouette(x[on_tray], r[on_tray], math.pi * k / p.views,
                                       base, p.px_per_m)
         u, h = measure.silhouette_profile(img, p.px_per_m, base)
@@ -214,9 +216,9 @@ def heap_measures(x, r, mass, preset) -> dict:
     fitted = [g for g in gauss if math.isfinite(g)]
     return {"angle_of_repose_deg": float(np.mean(fitted)) if fitted else math.nan,
             "angle_of_repose_views_deg": gauss,
-            "angle_of_repose_line_deg": float(np.mean(line)),
+            "angle_of_repose_line_deg": float(np.mean(line)) if line else math.nan,
             "angle_of_repose_line_views_deg": line,
-            "pile_height_mm": 1e3 * float(np.mean(tops)),
+            "pile_height_mm": 1e3 * float(np.mean(tops)) if tops else 0.0,
             "heap_mass_g": 1e3 * float(np.asarray(mass)[on_tray].sum()),
             "left_in_funnel": int((x[:, 2] >= z_out - 0.5 * r).sum())}
 

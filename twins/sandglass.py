@@ -79,8 +79,10 @@ class SandglassPreset(common.Preset):
     ``drop``: the upper vessel's floor above the inner vessel's rim; ``inner_radius``
     (at its rim), ``inner_depth``, ``lip`` (the inward 45 deg part): the inner vessel;
     ``plug_speed`` [m/s]; ``settle_s``: the fill's settling before the plugs open;
-    ``discharge_s``: at most, for the discharge; ``quiet_s``: the discharge has ended
-    when no particle has left for this long; ``rest_s``: at most, for the pile to come to
+    ``discharge_s``: at most, for the discharge; ``quiet_s``, ``trickle``: the discharge
+    has ended when less than ``trickle`` of the fill has left in the last ``quiet_s`` (the
+    last particles of a frictional discharge creep out one by one for long after the
+    flow has stopped, so "the last particle" needs a threshold); ``rest_s``: at most, for the pile to come to
     rest; ``fit_near``, ``fit_far``: the AoR's band, in fractions of ``inner_radius`` from
     the vessel's edge; ``views``; ``px_per_m``: the side views' resolution."""
 
@@ -96,6 +98,7 @@ class SandglassPreset(common.Preset):
     settle_s: float = 1.5
     discharge_s: float = 20.0
     quiet_s: float = 0.5
+    trickle: float = 0.005
     rest_s: float = 2.0
     fit_near: float = 0.1
     fit_far: float = 0.8
@@ -217,19 +220,33 @@ def run_sandglass_batch(parameter_sets, preset="tiny", seeds=0, *, device=None,
         return [inside[sl] for sl in slices]
 
     # each world is followed on its own clock, so that its record does not depend on
-    # what else is in the batch: "discharging" until no particle has left for quiet_s
-    # (its DM, DT and load-cell series end there, as the seed closes the plugs), then
-    # "settling" until its own kinetic energy is at rest (its pile is taken then)
+    # what else is in the batch: "discharging" until less than `trickle` of the fill
+    # has left in the last quiet_s    # (its DM, DT and load-cell series end there, as the seed closes the plugs), then
+    # "settling" until the inner vessel's content is at rest (its pile is taken then)
     chunk = max(1, int(round(p.check_s / dt)))
     times, left_upper, load = [], [], []
-    last_leave = np.full(nw, np.nan)
+    first_leave = np.full(nw, np.nan)
+    window = max(1, int(round(p.quiet_s / p.check_s)))
+    fill_mass = np.array([float(m.sum()) for m in mass])
     end_sample = np.full(nw, -1)                 # the sample at which the discharge ended
     ended = np.zeros(nw, bool)
     limited = np.zeros(nw, bool)                 # ended by the time limit
     done = np.zeros(nw, bool)
     at_rest = np.zeros(nw, bool)
     piles = [None] * nw
-    previous = np.array([u.sum() for u in upper_all()])
+    full = np.array([u.sum() for u in upper_all()])
+    vessel = p.inner_radius + p.lip + p.sizes.d_max
+
+    def pile_energy():
+        """Each world's kinetic energy per particle of the inner vessel's content: the
+        pile is at rest when that is, whatever still creeps out of the upper vessel."""
+        x, v = sim.positions(), sim.velocities()
+        m = sim.model.mass
+        on = sim.active() & (np.hypot(x[:, 0], x[:, 1]) < vessel) & \
+            (x[:, 2] < p.inner_depth + 0.5 * p.drop)
+        e = np.where(on, 0.5 * m * np.einsum("ij,ij->i", v, v), 0.0)
+        return np.array([e[sl].sum() / max(int(on[sl].sum()), 1) for sl in slices])
+
     threshold = p.rest_energy()
     while True:
         sim.record_wall_loads()
@@ -238,18 +255,20 @@ def run_sandglass_batch(parameter_sets, preset="tiny", seeds=0, *, device=None,
         times.append(t)
         up = upper_all()
         counts = np.array([u.sum() for u in up])
-        last_leave[(counts < previous) & ~ended] = t
-        previous = counts
+        first_leave[(counts < full) & ~np.isfinite(first_leave)] = t
         left_upper.append([float(mass[w][up[w]].sum()) for w in range(nw)])
         load.append([float(-sim.wall_loads(w)[0][list(LOAD_CELL), 2].sum() / G)
                      for w in range(nw)])
-        quiet = np.isfinite(last_leave) & (t - last_leave >= p.quiet_s)
-        arched = ~np.isfinite(last_leave) & (t >= p.quiet_s + 2 * p.hole_radius / p.plug_speed)
+        back = max(0, len(times) - 1 - window)
+        recent = np.array(left_upper[back]) - np.array(left_upper[-1])
+        flowing = np.isfinite(first_leave)
+        quiet = flowing & (t - first_leave >= p.quiet_s) & (recent < p.trickle * fill_mass)
+        arched = ~flowing & (t >= p.quiet_s + 2 * p.hole_radius / p.plug_speed)
         new = ~ended & (quiet | arched | (t >= p.discharge_s))
         end_sample[new] = len(times) - 1
         limited[new] = ~(quiet | arched)[new]
         ended |= new
-        energy = common.kinetic_energy_per_particle(sim)
+        energy = pile_energy() if np.any(ended & ~done) else None
         for w in np.flatnonzero(ended & ~done):
             rested = energy[w] < threshold
             if rested or t - times[end_sample[w]] >= p.rest_s:
@@ -270,7 +289,7 @@ def run_sandglass_batch(parameter_sets, preset="tiny", seeds=0, *, device=None,
         x, r, t_end = piles[w]
         fill_g = 1e3 * float(mass[w].sum())
         dm = fill_g - 1e3 * left_upper[k - 1, w]
-        dt_camera = _camera_time(times[:k], left_upper[:k, w])
+        dt_camera = _camera_time(times[:k], left_upper[:k, w], 0 if limited[w] else window)
         dt_cell = _load_cell_time(times[:k], load[:k, w], load[k - 1, w],
                                   p.mean_particle_mass())
         pile = measure_pile(x, r, p)
@@ -295,15 +314,17 @@ def run_sandglass_batch(parameter_sets, preset="tiny", seeds=0, *, device=None,
     return out
 
 
-def _camera_time(times: np.ndarray, upper_mass: np.ndarray) -> float:
-    """First to last particle leaving: the span of the sampling intervals in which the
-    upper vessel's content fell (NaN if nothing left)."""
+def _camera_time(times: np.ndarray, upper_mass: np.ndarray, window: int = 0) -> float:
+    """First to last particle leaving: from the start of the first sampling interval in
+    which the upper vessel's content fell to the end of the last one, less the final
+    ``window`` samples (the quiet window that ended the discharge); NaN if nothing left."""
     prior = np.concatenate([[upper_mass[0] if len(upper_mass) else 0.0], upper_mass[:-1]])
     fell = np.flatnonzero(upper_mass < prior - 1e-12)
     if len(times) < 2 or fell.size == 0:
         return math.nan
     step = float(times[1] - times[0])
-    return float(times[fell[-1]] - times[fell[0]] + step)
+    last = fell[-1] if window == 0 else max(fell[0], len(times) - 1 - window)
+    return float(times[last] - times[fell[0]] + step)
 
 
 def _load_cell_time(times: np.ndarray, load: np.ndarray, final: float,

@@ -88,7 +88,10 @@ def main(argv=None) -> int:
             continue
         run, sets, factors, measures, preset = table[name]
         t0 = time.perf_counter()
-        recs = run(sets, preset, [args.seed] * len(sets), device=args.device)
+        # a fill seed of its own for every run, so that the replicated centre points
+        # replicate the procedure (as the seed's EDEM runs do) rather than one run
+        recs = run(sets, preset, [args.seed + i for i in range(len(sets))],
+                   device=args.device)
         wall = time.perf_counter() - t0
         for rec in recs:
             rec.pop("final", None)
