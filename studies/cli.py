@@ -791,8 +791,8 @@ def _main(argv) -> int:
     if argv and argv[0] in ("calibrate", "diagnose"):
         return _discrepancy(argv[0], argv[1:])
     p = common.OneLineParser(prog="demwarp", description="DEM in Warp with digital twins",
-                                epilog="--version prints the version; --debug (with any "
-                                       "command) shows tracebacks instead of one-line errors")
+                             epilog="--version prints the version; --debug (with any "
+                                    "command) shows tracebacks instead of one-line errors")
     sub = p.add_subparsers(dest="command", required=True)
     v = sub.add_parser("validate", help="run the validation cases against theory and LIGGGHTS")
     v.add_argument("--json", action="store_true", help="print the cases as one JSON list")

@@ -29,7 +29,10 @@ def run_fake_batch(parameter_sets, *, conditions=None, preset="tiny", seeds=0, d
         if LOG:
             with open(LOG, "a") as fh:
                 fh.write(f"{p['restitution']!r} {p['mu_s']!r} {p['mu_r']!r} {p['ced']!r} {s}\n")
-        angle = 20 + 30 * p["mu_r"] + 1e-4 * p["ced"] + 2 * math.sin(p["mu_s"]) + 0.01 * s
+        # a replicate "noise" of +-0.01 deg by the seed's parity: it averages out over the
+        # seeds of a design point (replicated centre points take seeds 0, 1, 2, 3, ...)
+        angle = (20 + 30 * p["mu_r"] + 1e-4 * p["ced"] + 2 * math.sin(p["mu_s"])
+                 + 0.01 * (-1) ** s)
         out.append({"status": "ok", "device": "cpu", "n_particles": 10,
                     "units": {"angle_deg": "deg", "angle_by_rpm_deg": "deg"},
                     "angle_deg": angle,

@@ -51,7 +51,8 @@ def test_run_writes_a_plain_netcdf_dataset(fake, tmp_path):
     assert list(np.atleast_1d(ds.attrs["seeds"])) == [0]
     assert ds["angle_deg"].attrs["long_name"] == "angle"
     assert all(d in ds.coords for d in ds.dims)
-    expected = 20 + 30 * ds["mu_r"] + 1e-4 * ds["ced"] + 2 * np.sin(ds["mu_s"])
+    expected = (20 + 30 * ds["mu_r"] + 1e-4 * ds["ced"] + 2 * np.sin(ds["mu_s"])
+                + 0.01 * (-1.0) ** ds["seed"])
     assert np.allclose(ds["angle_deg"], expected)
 
 
@@ -163,7 +164,7 @@ def test_response_surface_study_anova_and_optimise(fake, tmp_path, capsys):
     assert xr.open_dataset(path).sizes["sample"] == 30
     assert main(["study", "anova", str(tmp_path / "run"), "--json"]) == 0
     out = json.loads(capsys.readouterr().out)["responses"]
-    # the fake twin's angle: 20 + 30 mu_r + 1e-4 ced + 2 sin(mu_s) + 0.01 seed
+    # the fake twin's angle: 20 + 30 mu_r + 1e-4 ced + 2 sin(mu_s) + 0.01 (-1)^seed
     fit = out["angle_deg"]
     assert fit["actual_coefficients"]["mu_r"] == pytest.approx(30.0, rel=1e-6)
     assert fit["actual_coefficients"]["ced"] == pytest.approx(1e-4, rel=1e-6)

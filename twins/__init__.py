@@ -1,8 +1,9 @@
 """The instruments: digital twins of the Granutools GranuHeap, GranuFlow and GranuDrum
 and of the seeds' funnel (Xie 2021), sandglass and discharge-drop (Adilet 2021) and Kratos
-DEMPack bulk-density box and poured cone, each behind one protocol (:class:`twins.common.Twin`), their measurements
-(:mod:`twins.measure`), the validation rigs of the engine (:mod:`twins.validation`)
-and the LIGGGHTS reference runner (:mod:`twins.liggghts`).
+DEMPack bulk-density box and poured cone, each behind one protocol
+(:class:`twins.common.Twin`), their measurements (:mod:`twins.measure`), the validation
+rigs of the engine (:mod:`twins.validation`) and the LIGGGHTS reference runner
+(:mod:`twins.liggghts`).
 
 :data:`TWINS` is the registry: name -> :class:`~twins.common.Twin`.  Adding a twin is a
 module with a ``TWIN`` and one entry here.

@@ -246,8 +246,8 @@ def calibrate_density(params, target_bulk: float, preset="tiny", seed: int = 0, 
 # ----------------------------------------------------------------------------------
 def build_parser() -> argparse.ArgumentParser:
     p = common.OneLineParser(prog="demwarp twin bulk-box",
-                                description="Kratos DEMPack bulk-density box (vibrated fill, "
-                                            "weighed by the container's vertical force)")
+                             description="Kratos DEMPack bulk-density box (vibrated fill, "
+                                         "weighed by the container's vertical force)")
     common.add_common_arguments(p, PRESETS, default="paper")
     p.add_argument("--target-bulk-density", type=float, default=None, metavar="KG_M3",
                    help="run the protocol's correction: the particle density for this bulk "
@@ -270,17 +270,10 @@ def _from_args(args) -> dict:
                              "particle_density_kg_m3": res["particle_density_kg_m3"],
                              "target_bulk_density_kg_m3": args.target_bulk_density,
                              "relative_error_percent": res["relative_error_percent"]}
-        return _with_outputs(rec, args)
+        return common.with_outputs(rec, args, write_outputs)
     rec = run_box_batch([params], args.preset, args.seed, device=args.device,
                         progress=args.progress)[0]
-    return _with_outputs(rec, args)
-
-
-def _with_outputs(rec: dict, args) -> dict:
-    if args.out:
-        rec["files"] = [str(f) for f in write_outputs(rec, args.out)]
-    rec.pop("final", None)
-    return rec
+    return common.with_outputs(rec, args, write_outputs)
 
 
 def summary(rec: dict) -> str:

@@ -686,6 +686,16 @@ def out_dir(path) -> Path | None:
     return p
 
 
+def with_outputs(rec: dict, args, write_outputs) -> dict:
+    """A twin CLI's record after its run: ``--out``'s files written by
+    ``write_outputs(rec, folder)`` (listed under ``files``) and the final state, which
+    is no part of the printed record, dropped."""
+    if getattr(args, "out", None):
+        rec["files"] = [str(f) for f in write_outputs(rec, args.out)]
+    rec.pop("final", None)
+    return rec
+
+
 def draw_side_view(ax, positions, radii, color="0.35", slab: float | None = None):
     """The particles seen from the side (x-z, orthographic), as discs in mm; ``slab``
     [m]: only those whose centres lie within that of the plane y = 0 (a section)."""

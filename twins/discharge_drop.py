@@ -29,8 +29,9 @@ drum 15 mm either side of its axis, where its surface slopes at 17 deg, less tha
 angle of repose, so that the material does not run out by gravity but is carried out by
 the drum's friction (the seed's DT falls twelvefold as mu_s rises from 0.15 to 0.35); the
 right wall ends ``hole`` (10 mm) above the drum, which is the hole the plug closes; above
-60 deg hopper walls the container widens to 200 mm; the collision plate, 300 mm long, rises from the floor at 30 deg under the drum's
-discharge side, its centre below the point where the drum's surface turns downwards.
+60 deg hopper walls the container widens to 200 mm; the collision plate, 300 mm long,
+rises from the floor at 30 deg under the drum's discharge side, its centre below the point
+where the drum's surface turns downwards.
 The drum and the plate are of ``rig_material`` (PLA or acrylic, the seed's Table 1) and
 take the set's particle-wall values (the CCD's factors); the container and the side
 plates are acrylic, and with a PLA rig they keep the seed's particle-acrylic calibration
@@ -328,8 +329,8 @@ def write_outputs(record: dict, directory) -> list:
 # ----------------------------------------------------------------------------------
 def build_parser() -> argparse.ArgumentParser:
     p = common.OneLineParser(prog="demwarp twin discharge-drop",
-                                description="discharge-drop test (Adilet et al. 2021): "
-                                            "discharge time and collision height")
+                             description="discharge-drop test (Adilet et al. 2021): "
+                                         "discharge time and collision height")
     common.add_common_arguments(p, PRESETS, default="paper")
     p.add_argument("--rig-material", default=None, choices=RIG_MATERIALS,
                    help="the drum and the collision plate (default: the preset's, pla)")
@@ -343,10 +344,7 @@ def _from_args(args) -> dict:
         preset = preset.with_(rig_material=args.rig_material)
     rec = run_drop_batch([params], preset, args.seed, device=args.device,
                          progress=args.progress)[0]
-    if args.out:
-        rec["files"] = [str(f) for f in write_outputs(rec, args.out)]
-    rec.pop("final", None)
-    return rec
+    return common.with_outputs(rec, args, write_outputs)
 
 
 def summary(rec: dict) -> str:

@@ -233,20 +233,16 @@ UNITS = {"angle_of_repose_deg": "deg", "angle_of_repose_views_deg": "deg",
 # ----------------------------------------------------------------------------------
 def build_parser() -> argparse.ArgumentParser:
     p = common.OneLineParser(prog="demwarp twin funnel",
-                                description="ISO 4324 funnel angle of repose (Xie et al. 2021): "
-                                            "Gaussian-fit and flank-line angles")
+                             description="ISO 4324 funnel angle of repose (Xie et al. 2021): "
+                                         "Gaussian-fit and flank-line angles")
     common.add_common_arguments(p, PRESETS, default="paper")
     return p
 
 
 def _from_args(args) -> dict:
-    params = common.parameters_from_args(args)
-    rec = run_funnel_batch([params], args.preset, args.seed, device=args.device,
-                           progress=args.progress)[0]
-    if args.out:
-        rec["files"] = [str(f) for f in write_outputs(rec, args.out)]
-    rec.pop("final", None)
-    return rec
+    rec = run_funnel_batch([common.parameters_from_args(args)], args.preset, args.seed,
+                           device=args.device, progress=args.progress)[0]
+    return common.with_outputs(rec, args, write_outputs)
 
 
 def summary(rec: dict) -> str:

@@ -413,7 +413,7 @@ def write_outputs(record: dict, directory) -> list:
 # ----------------------------------------------------------------------------------
 def build_parser() -> argparse.ArgumentParser:
     p = common.OneLineParser(prog="demwarp twin heap",
-                                description="GranuHeap digital twin (static angle of repose)")
+                             description="GranuHeap digital twin (static angle of repose)")
     common.add_common_arguments(p, PRESETS, default="paper")
     p.add_argument("--lift-speed", type=float, default=None, metavar="MM_S",
                    help="tube lift speed [mm/s] (default: the preset's)")
@@ -431,10 +431,7 @@ def _from_args(args) -> dict:
     rec = run_heap(params, args.preset, args.seed, device=args.device, progress=args.progress,
                    lift_speed=None if args.lift_speed is None else args.lift_speed * 1e-3,
                    fill_level=None if args.fill_level is None else args.fill_level * 1e-3)
-    if args.out:
-        rec["files"] = [str(p) for p in write_outputs(rec, args.out)]
-    rec.pop("final", None)
-    return rec
+    return common.with_outputs(rec, args, write_outputs)
 
 
 def summary(rec: dict) -> str:

@@ -222,8 +222,8 @@ def rolling_friction_search(params, target_deg: float, preset="tiny", seed: int 
 # ----------------------------------------------------------------------------------
 def build_parser() -> argparse.ArgumentParser:
     p = common.OneLineParser(prog="demwarp twin poured-cone",
-                                description="Kratos DEMPack poured angle of repose (a funnel "
-                                            "lifted off a plate)")
+                             description="Kratos DEMPack poured angle of repose (a funnel "
+                                         "lifted off a plate)")
     common.add_common_arguments(p, PRESETS, default="paper")
     p.add_argument("--target-angle", type=float, default=None, metavar="DEG",
                    help="run the protocol's rolling-friction search from 0.1 in steps of "
@@ -242,10 +242,7 @@ def _from_args(args) -> dict:
                 "preset": args.preset, "seed": args.seed, "search": res}
     rec = run_cone_batch([params], args.preset, args.seed, device=args.device,
                          progress=args.progress)[0]
-    if args.out:
-        rec["files"] = [str(f) for f in write_outputs(rec, args.out)]
-    rec.pop("final", None)
-    return rec
+    return common.with_outputs(rec, args, write_outputs)
 
 
 def summary(rec: dict) -> str:

@@ -82,9 +82,10 @@ class SandglassPreset(common.Preset):
     ``discharge_s``: at most, for the discharge; ``quiet_s``, ``trickle``: the discharge
     has ended when less than ``trickle`` of the fill has left in the last ``quiet_s`` (the
     last particles of a frictional discharge creep out one by one for long after the
-    flow has stopped, so "the last particle" needs a threshold); ``rest_s``: at most, for the pile to come to
-    rest; ``fit_near``, ``fit_far``: the AoR's band, in fractions of ``inner_radius`` from
-    the vessel's edge; ``views``; ``px_per_m``: the side views' resolution."""
+    flow has stopped, so "the last particle" needs a threshold); ``rest_s``: at most, for
+    the pile to come to rest; ``fit_near``, ``fit_far``: the AoR's band, in fractions of
+    ``inner_radius`` from the vessel's edge; ``views``; ``px_per_m``: the side views'
+    resolution."""
 
     fill_mass: float = 1.837
     upper_radius: float = 0.075
@@ -221,7 +222,8 @@ def run_sandglass_batch(parameter_sets, preset="tiny", seeds=0, *, device=None,
 
     # each world is followed on its own clock, so that its record does not depend on
     # what else is in the batch: "discharging" until less than `trickle` of the fill
-    # has left in the last quiet_s    # (its DM, DT and load-cell series end there, as the seed closes the plugs), then
+    # has left in the last quiet_s (its DM, DT and load-cell series end there, as the
+    # seed closes the plugs), then
     # "settling" until the inner vessel's content is at rest (its pile is taken then)
     chunk = max(1, int(round(p.check_s / dt)))
     times, left_upper, load = [], [], []
@@ -425,20 +427,16 @@ def write_outputs(record: dict, directory) -> list:
 # ----------------------------------------------------------------------------------
 def build_parser() -> argparse.ArgumentParser:
     p = common.OneLineParser(prog="demwarp twin sandglass",
-                                description="sandglass test (Adilet et al. 2021): discharge "
-                                            "mass and time, the pile's angle and height")
+                             description="sandglass test (Adilet et al. 2021): discharge "
+                                         "mass and time, the pile's angle and height")
     common.add_common_arguments(p, PRESETS, default="paper")
     return p
 
 
 def _from_args(args) -> dict:
-    params = common.parameters_from_args(args)
-    rec = run_sandglass_batch([params], args.preset, args.seed, device=args.device,
-                              progress=args.progress)[0]
-    if args.out:
-        rec["files"] = [str(f) for f in write_outputs(rec, args.out)]
-    rec.pop("final", None)
-    return rec
+    rec = run_sandglass_batch([common.parameters_from_args(args)], args.preset, args.seed,
+                              device=args.device, progress=args.progress)[0]
+    return common.with_outputs(rec, args, write_outputs)
 
 
 def _fmt(value, spec: str) -> str:
