@@ -240,14 +240,19 @@ def run_sandglass_batch(parameter_sets, preset="tiny", seeds=0, *, device=None,
     vessel = p.inner_radius + p.lip + p.sizes.d_max
 
     def pile_energy():
-        """Each world's kinetic energy per particle of the inner vessel's content: the
-        pile is at rest when that is, whatever still creeps out of the upper vessel."""
+        """Each world's kinetic energy per particle of the inner vessel's content, the
+        fastest 1 % left out: the pile is at rest when that is, whatever still creeps
+        out of the upper vessel and falls onto it one particle at a time."""
         x, v = sim.positions(), sim.velocities()
-        m = sim.model.mass
+        e = 0.5 * sim.model.mass * np.einsum("ij,ij->i", v, v)
         on = sim.active() & (np.hypot(x[:, 0], x[:, 1]) < vessel) & \
-            (x[:, 2] < p.inner_depth + 0.5 * p.drop)
-        e = np.where(on, 0.5 * m * np.einsum("ij,ij->i", v, v), 0.0)
-        return np.array([e[sl].sum() / max(int(on[sl].sum()), 1) for sl in slices])
+            (x[:, 2] < p.inner_depth + p.inner_radius)
+        out = []
+        for sl in slices:
+            here = np.sort(e[sl][on[sl]])
+            keep = here[:len(here) - int(np.ceil(0.01 * len(here)))]
+            out.append(float(keep.mean()) if len(keep) else 0.0)
+        return np.array(out)
 
     threshold = p.rest_energy()
     while True:
