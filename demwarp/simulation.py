@@ -583,19 +583,23 @@ class Simulation:
             self._loads_from = self.steps
         self.state.record.fill_(1 if on else 0)
 
-    def wall_loads(self, world: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    def wall_loads(self, world: int | None = 0) -> tuple[np.ndarray, np.ndarray]:
         """Mean force [N] and torque about the wall's origin [N m] on each wall slot of
         ``world`` from its contacts, over the steps since :meth:`record_wall_loads`
-        (arrays n_walls x 3).  A load cell under a vessel reads mass = F_z / g."""
+        (arrays n_walls x 3; ``world=None``: every world's in one read, n_worlds x
+        n_walls x 3).  A load cell under a vessel reads mass = F_z / g."""
         start = getattr(self, "_loads_from", None)
         if start is None:
             raise ValueError("wall loads are not being recorded: call record_wall_loads() "
                              "first")
         steps = max(self.steps - start, 1)
-        sl = slice(world * self.model.n_walls, (world + 1) * self.model.n_walls)
+        nw, nk = self.model.n_worlds, self.model.n_walls
+        force = self.state.wall_force.numpy()[: nw * nk].reshape(nw, nk, 3) / steps
+        torque = self.state.wall_torque.numpy()[: nw * nk].reshape(nw, nk, 3) / steps
+        if world is None:
+            return force, torque
         self.model.world_slice(world)     # checks the index
-        return (self.state.wall_force.numpy()[sl] / steps,
-                self.state.wall_torque.numpy()[sl] / steps)
+        return force[world], torque[world]
 
     # ------------------------------------------------------------------ read-out
     @property

@@ -245,10 +245,8 @@ def calibrate_density(params, target_bulk: float, preset="tiny", seed: int = 0, 
 # Command line
 # ----------------------------------------------------------------------------------
 def build_parser() -> argparse.ArgumentParser:
-    p = common.OneLineParser(prog="demwarp twin bulk-box",
-                             description="Kratos DEMPack bulk-density box (vibrated fill, "
-                                         "weighed by the container's vertical force)")
-    common.add_common_arguments(p, PRESETS, default="paper")
+    p = common.twin_parser("bulk-box", "Kratos DEMPack bulk-density box (vibrated fill, "
+                                       "weighed by the container's vertical force)", PRESETS)
     p.add_argument("--target-bulk-density", type=float, default=None, metavar="KG_M3",
                    help="run the protocol's correction: the particle density for this bulk "
                         "density, and a confirmation run")

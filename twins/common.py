@@ -634,6 +634,13 @@ class OneLineParser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
 
+def twin_parser(name: str, description: str, presets: dict,
+                default: str = "paper") -> OneLineParser:
+    """The parser of ``demwarp twin NAME`` with the options every twin takes."""
+    parser = OneLineParser(prog=f"demwarp twin {name}", description=description)
+    return add_common_arguments(parser, presets, default=default)
+
+
 def add_common_arguments(parser: argparse.ArgumentParser, presets: dict,
                          default: str = "paper", *, preset_help: str | None = None,
                          out_help: str | None = None) -> argparse.ArgumentParser:
@@ -730,7 +737,6 @@ def write_rig_outputs(record: dict, directory, name: str, walls, draw, *, panels
     from demwarp import io
 
     d = out_dir(directory)
-    fin = record["final"]
     fig, axes = plt.subplots(1, panels, figsize=(4.2 * panels, 4.0), squeeze=False)
     draw(list(axes[0]))
     fig.suptitle(f"{name} ({record['preset']}, seed {record['seed']}): {record['status']}",
@@ -739,14 +745,22 @@ def write_rig_outputs(record: dict, directory, name: str, walls, draw, *, panels
     paths = [d / f"{name}.png"]
     fig.savefig(paths[0], dpi=100)
     plt.close(fig)
-    x, r = fin["positions"], fin["radii"]
-    step = int(round(record["simulated_s"] / record["dt_s"])) if record.get("dt_s") else 0
-    snap = {"position": x, "radius": r, "velocity": np.zeros_like(x), "spin": np.zeros_like(x),
-            "world": np.zeros(len(r), int), "index": np.arange(len(r)),
-            "time": record["simulated_s"], "step": step}
-    paths.append(io.write_snapshot(d / f"{name}.vtu", snap))
+    paths.append(write_final_particles(d / f"{name}.vtu", record))
     paths.append(io.write_walls(d / f"{name}_walls.vtu", walls, extent=extent))
     return paths
+
+
+def write_final_particles(path, record: dict) -> Path:
+    """A record's final particles (``record["final"]``'s positions and radii, at rest)
+    as a ``.vtu`` snapshot stamped with the record's simulated time and step."""
+    from demwarp import io
+
+    x, r = record["final"]["positions"], record["final"]["radii"]
+    step = int(round(record["simulated_s"] / record["dt_s"])) if record.get("dt_s") else 0
+    return io.write_snapshot(path, {"position": x, "radius": r, "velocity": np.zeros_like(x),
+                                    "spin": np.zeros_like(x), "world": np.zeros(len(r), int),
+                                    "index": np.arange(len(r)),
+                                    "time": record["simulated_s"], "step": step})
 
 
 def run_cli(argv, build_parser, run_from_args, summary) -> int:

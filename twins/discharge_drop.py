@@ -58,6 +58,7 @@ from .sandglass import adilet_distribution
 TWIN_NAME = "discharge-drop"
 ACRYLIC = get_material("acrylic")
 RIG_MATERIALS = ("pla", "acrylic")
+HOPPER_SLOPE = math.radians(60.0)      # the container's hopper walls from the horizontal
 G = 9.81
 TARGETS = {"pla": {"discharge_time_s": 60.0, "collision_height_mm": 235.0},
            "acrylic": {"discharge_time_s": 140.0, "collision_height_mm": 250.0}}
@@ -104,6 +105,23 @@ class DropPreset(common.Preset):
     def count(self) -> int:
         return max(1, int(round(self.fill_mass / (self.density * self.sizes.mean_volume()))))
 
+    def container(self) -> tuple[float, float, float, float, float]:
+        """(a, A, z_left, z_hole, z_hopper): the container's half widths at the drum and
+        above the hopper, the height where its walls meet the drum, the hole's top and
+        the hopper's top."""
+        a, A = self.half_width, max(self.hopper_half_width, self.half_width)
+        z_left = self.drum_height + math.sqrt(self.drum_radius**2 - a**2)
+        z_hole = z_left + self.hole
+        return a, A, z_left, z_hole, z_hole + (A - a) * math.tan(HOPPER_SLOPE)
+
+    def plate(self) -> tuple[np.ndarray, np.ndarray]:
+        """The collision plate's centre and normal: it rises from the floor towards the
+        drum (-x), its centre under the point where the drum's surface turns downwards
+        (x = R)."""
+        theta = math.radians(self.plate_angle)
+        return (np.array([self.drum_radius, 0.0, 0.5 * self.plate_length * math.sin(theta)]),
+                np.array([math.sin(theta), 0.0, math.cos(theta)]))
+
 
 _FERTILISER = dict(density=1575.0, youngs=2 * 1.24e7 * 1.25, poisson=0.25)
 PRESETS = {
@@ -139,11 +157,7 @@ def rig_walls(p: DropPreset, top: float, open_at: float, d_min: float, d_max: fl
     rig = get_material(p.rig_material)
     y0 = -0.5 * p.gap
     zc = p.drum_height
-    a, A = p.half_width, max(p.hopper_half_width, p.half_width)
-    z_left = zc + math.sqrt(p.drum_radius**2 - a**2)          # where the walls meet the drum
-    z_hole = z_left + p.hole
-    slope = math.radians(60.0)
-    z_hopper = z_hole + (A - a) * math.tan(slope)             # top of the hopper walls
+    a, A, z_left, z_hole, z_hopper = p.container()
     walls = [Wall.plane([0, y0, 0], [0, 1, 0], material=ACRYLIC, name="front plate"),
              Wall.plane([0, -y0, 0], [0, -1, 0], material=ACRYLIC, name="back plate"),
              Wall.cylinder([0, y0, zc], [0, 1, 0], p.drum_radius, p.gap, material=rig,
@@ -158,10 +172,11 @@ def rig_walls(p: DropPreset, top: float, open_at: float, d_min: float, d_max: fl
         # the left wall up to the hole's top, 60 deg hopper walls from there (the right
         # one from the hole's top edge) to the upright walls at +-A
         walls.append(upright(-a, bottom, z_hole, "left wall"))
-        run = (A - a) / math.cos(slope)
+        run = (A - a) / math.cos(HOPPER_SLOPE)
         for side in (-1.0, 1.0):
             mid = [side * 0.5 * (a + A), 0, 0.5 * (z_hole + z_hopper)]
-            walls.append(Wall.rectangle(mid, [-side * math.sin(slope), 0, math.cos(slope)],
+            walls.append(Wall.rectangle(mid, [-side * math.sin(HOPPER_SLOPE), 0,
+                                              math.cos(HOPPER_SLOPE)],
                                         [0, 1, 0], p.gap, run, material=ACRYLIC,
                                         name="hopper left" if side < 0 else "hopper right"))
         walls += [upright(-A, z_hopper, top, "upper left"),
@@ -175,13 +190,9 @@ def rig_walls(p: DropPreset, top: float, open_at: float, d_min: float, d_max: fl
                                 schedule=(Motion(open_at, velocity=(0, 0, 0.5)),
                                           Motion(open_at + 2 * (p.hole + d_max) / 0.5,
                                                  velocity=(0, 0, 0)))))
-    theta = math.radians(p.plate_angle)
-    # the plate rises from the floor towards the drum (-x), under the point where the
-    # drum's surface turns downwards (x = R), its centre there
-    half = 0.5 * p.plate_length
-    centre = [p.drum_radius, 0, half * math.sin(theta)]
-    walls.append(Wall.rectangle(centre, [math.sin(theta), 0, math.cos(theta)], [0, 1, 0],
-                                p.gap, p.plate_length, material=rig, name="collision plate"))
+    centre, normal = p.plate()
+    walls.append(Wall.rectangle(centre, normal, [0, 1, 0], p.gap, p.plate_length,
+                                material=rig, name="collision plate"))
     return walls
 
 
@@ -201,11 +212,9 @@ def run_drop_batch(parameter_sets, preset="tiny", seeds=0, *, device=None,
     say = progress or (lambda message: None)
     t0 = time.perf_counter()
     open_at = p.settle_s
-    A = max(p.hopper_half_width, p.half_width)
-    a = p.half_width
+    a, A, _, z_hole, z_hopper = p.container()
     zc = p.drum_height
-    z_hole = zc + math.sqrt(p.drum_radius**2 - a**2) + p.hole
-    z_fill = max(z_hole + (A - a) * math.tan(math.radians(60.0)), zc + p.drum_radius)
+    z_fill = max(z_hopper, zc + p.drum_radius)
     b = ModelBuilder()
     n = p.count()
     rigs = []
@@ -235,9 +244,8 @@ def run_drop_batch(parameter_sets, preset="tiny", seeds=0, *, device=None,
     nw = len(sets)
     sim.run(open_at + p.startup_s)
     say(f"filled and started: t = {sim.time:.2f} s")
-    mass = [sim.model.mass[sim.model.world_slice(w)] for w in range(nw)]
-
     slices = [sim.model.world_slice(w) for w in range(nw)]
+    mass = [sim.model.mass[sl] for sl in slices]
 
     def in_container():
         """Each world's particles above the hole's top, or between the walls on the drum."""
@@ -249,9 +257,7 @@ def run_drop_batch(parameter_sets, preset="tiny", seeds=0, *, device=None,
     t_start = sim.time
     apex = [np.full(n, -np.inf) for _ in range(nw)]
     chunk = max(1, int(round(p.sample_s / dt)))
-    theta = math.radians(p.plate_angle)
-    normal = np.array([math.sin(theta), 0.0, math.cos(theta)])
-    plate_point = np.array([p.drum_radius, 0.0, 0.5 * p.plate_length * math.sin(theta)])
+    plate_point, normal = p.plate()
     while sim.time - t_start < p.record_s - 1e-12:
         sim.step(chunk)
         x, v, r = sim.positions(), sim.velocities(), sim.radii()
@@ -263,6 +269,7 @@ def run_drop_batch(parameter_sets, preset="tiny", seeds=0, *, device=None,
         say(f"recording: t = {sim.time:.2f} s")
     window = sim.time - t_start
     inside = in_container()
+    x_end, act_end = sim.positions(), sim.active()
     wall_s = time.perf_counter() - t0
     out = []
     for w, (params, seed) in enumerate(zip(sets, seeds)):
@@ -286,8 +293,9 @@ def run_drop_batch(parameter_sets, preset="tiny", seeds=0, *, device=None,
             discharge_time_s=fill_g / rate if rate > 0 else None,
             collision_height_mm=1e3 * float(np.mean(tops)) if len(tops) else None,
             rebounds=int(np.isfinite(apex[w]).sum()),
-            final={"positions": sim.positions(w)[sim.active(w)],
-                   "radii": sim.radii(w)[sim.active(w)], "apex_mm": 1e3 * tops,
+            final={"positions": x_end[slices[w]][act_end[slices[w]]],
+                   "radii": sim.model.radius[slices[w]][act_end[slices[w]]],
+                   "apex_mm": 1e3 * tops,
                    "walls": [wall for wall in rigs[w] if wall.name != "plug"]}))
     return out
 
@@ -328,10 +336,8 @@ def write_outputs(record: dict, directory) -> list:
 # Command line
 # ----------------------------------------------------------------------------------
 def build_parser() -> argparse.ArgumentParser:
-    p = common.OneLineParser(prog="demwarp twin discharge-drop",
-                             description="discharge-drop test (Adilet et al. 2021): "
-                                         "discharge time and collision height")
-    common.add_common_arguments(p, PRESETS, default="paper")
+    p = common.twin_parser("discharge-drop", "discharge-drop test (Adilet et al. 2021): "
+                                             "discharge time and collision height", PRESETS)
     p.add_argument("--rig-material", default=None, choices=RIG_MATERIALS,
                    help="the drum and the collision plate (default: the preset's, pla)")
     return p

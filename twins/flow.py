@@ -505,9 +505,7 @@ def _finish_figure(fig, ax, path, xlabel: str, ylabel: str, title: str):
 # Command line
 # ----------------------------------------------------------------------------------
 def build_parser() -> argparse.ArgumentParser:
-    p = common.OneLineParser(prog="demwarp twin flow",
-                             description="GranuFlow digital twin (flow through an orifice)")
-    common.add_common_arguments(p, PRESETS, default="paper")
+    p = common.twin_parser("flow", "GranuFlow digital twin (flow through an orifice)", PRESETS)
     p.add_argument("--orifice", type=float, nargs="+", default=None, metavar="D",
                    help="orifice diameters [mm] (default: the preset's)")
     return p

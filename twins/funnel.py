@@ -232,11 +232,8 @@ UNITS = {"angle_of_repose_deg": "deg", "angle_of_repose_views_deg": "deg",
 # Command line
 # ----------------------------------------------------------------------------------
 def build_parser() -> argparse.ArgumentParser:
-    p = common.OneLineParser(prog="demwarp twin funnel",
-                             description="ISO 4324 funnel angle of repose (Xie et al. 2021): "
-                                         "Gaussian-fit and flank-line angles")
-    common.add_common_arguments(p, PRESETS, default="paper")
-    return p
+    return common.twin_parser("funnel", "ISO 4324 funnel angle of repose (Xie et al. 2021): "
+                                        "Gaussian-fit and flank-line angles", PRESETS)
 
 
 def _from_args(args) -> dict:

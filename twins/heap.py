@@ -398,11 +398,7 @@ def write_outputs(record: dict, directory) -> list:
         fig.savefig(p)
         plt.close(fig)
         paths.append(p)
-    step = int(round(record["simulated_s"] / record["dt_s"])) if record.get("dt_s") else 0
-    snap = {"position": x, "radius": r, "velocity": np.zeros_like(x), "spin": np.zeros_like(x),
-            "world": np.zeros(len(r), int), "index": np.arange(len(r)),
-            "time": record["simulated_s"], "step": step}
-    paths.append(io.write_snapshot(d / "heap.vtu", snap))
+    paths.append(common.write_final_particles(d / "heap.vtu", record))
     support = Wall.disc([0, 0, 0], [0, 0, 1], SUPPORT_RADIUS, name="support")
     paths.append(io.write_walls(d / "heap_walls.vtu", [support], extent=SUPPORT_RADIUS))
     return paths
@@ -412,9 +408,7 @@ def write_outputs(record: dict, directory) -> list:
 # Command line
 # ----------------------------------------------------------------------------------
 def build_parser() -> argparse.ArgumentParser:
-    p = common.OneLineParser(prog="demwarp twin heap",
-                             description="GranuHeap digital twin (static angle of repose)")
-    common.add_common_arguments(p, PRESETS, default="paper")
+    p = common.twin_parser("heap", "GranuHeap digital twin (static angle of repose)", PRESETS)
     p.add_argument("--lift-speed", type=float, default=None, metavar="MM_S",
                    help="tube lift speed [mm/s] (default: the preset's)")
     p.add_argument("--fill-level", type=float, default=None, metavar="MM",

@@ -133,6 +133,7 @@ __all__ = [
     "silhouette_profile",
     "gaussian_profile_angle",
     "flank_line_angle",
+    "edge_band_angle",
     "heap_angle",
     "mass_flow_rate",
     "beverloo_fit",

@@ -221,10 +221,8 @@ def rolling_friction_search(params, target_deg: float, preset="tiny", seed: int 
 # Command line
 # ----------------------------------------------------------------------------------
 def build_parser() -> argparse.ArgumentParser:
-    p = common.OneLineParser(prog="demwarp twin poured-cone",
-                             description="Kratos DEMPack poured angle of repose (a funnel "
-                                         "lifted off a plate)")
-    common.add_common_arguments(p, PRESETS, default="paper")
+    p = common.twin_parser("poured-cone", "Kratos DEMPack poured angle of repose (a funnel "
+                                          "lifted off a plate)", PRESETS)
     p.add_argument("--target-angle", type=float, default=None, metavar="DEG",
                    help="run the protocol's rolling-friction search from 0.1 in steps of "
                         "0.05 until the angle reaches DEG")

@@ -209,15 +209,15 @@ def run_sandglass_batch(parameter_sets, preset="tiny", seeds=0, *, device=None,
     dt = common.time_step_of(p, sets[0], walls=[ACRYLIC])
     sim = Simulation(b.finalize(), dt=dt, device=device)
     nw = len(sets)
-    mass = [sim.model.mass[sim.model.world_slice(w)] for w in range(nw)]
+    slices = [sim.model.world_slice(w) for w in range(nw)]
+    mass = [sim.model.mass[sl] for sl in slices]
     sim.run(open_at)
     say(f"filled: t = {sim.time:.2f} s, plugs open")
 
-    slices = [sim.model.world_slice(w) for w in range(nw)]
-
-    def upper_all():
-        """Each world's particles in the upper vessel (one read of the state)."""
-        inside = sim.active() & (sim.positions()[:, 2] > z_up - 0.5 * p.sizes.d_min)
+    def upper_all(x, act):
+        """Each world's particles in the upper vessel (``x``, ``act``: the state, read
+        once per sample)."""
+        inside = act & (x[:, 2] > z_up - 0.5 * p.sizes.d_min)
         return [inside[sl] for sl in slices]
 
     # each world is followed on its own clock, so that its record does not depend on
@@ -236,16 +236,16 @@ def run_sandglass_batch(parameter_sets, preset="tiny", seeds=0, *, device=None,
     done = np.zeros(nw, bool)
     at_rest = np.zeros(nw, bool)
     piles = [None] * nw
-    full = np.array([u.sum() for u in upper_all()])
+    full = np.array([u.sum() for u in upper_all(sim.positions(), sim.active())])
     vessel = p.inner_radius + p.lip + p.sizes.d_max
 
-    def pile_energy():
+    def pile_energy(x, act):
         """Each world's kinetic energy per particle of the inner vessel's content, the
         fastest 1 % left out: the pile is at rest when that is, whatever still creeps
         out of the upper vessel and falls onto it one particle at a time."""
-        x, v = sim.positions(), sim.velocities()
+        v = sim.velocities()
         e = 0.5 * sim.model.mass * np.einsum("ij,ij->i", v, v)
-        on = sim.active() & (np.hypot(x[:, 0], x[:, 1]) < vessel) & \
+        on = act & (np.hypot(x[:, 0], x[:, 1]) < vessel) & \
             (x[:, 2] < p.inner_depth + p.inner_radius)
         out = []
         for sl in slices:
@@ -260,12 +260,12 @@ def run_sandglass_batch(parameter_sets, preset="tiny", seeds=0, *, device=None,
         sim.step(chunk)
         t = sim.time - open_at
         times.append(t)
-        up = upper_all()
+        x_all, act_all = sim.positions(), sim.active()
+        up = upper_all(x_all, act_all)
         counts = np.array([u.sum() for u in up])
         first_leave[(counts < full) & ~np.isfinite(first_leave)] = t
         left_upper.append([float(mass[w][up[w]].sum()) for w in range(nw)])
-        load.append([float(-sim.wall_loads(w)[0][list(LOAD_CELL), 2].sum() / G)
-                     for w in range(nw)])
+        load.append(-sim.wall_loads(None)[0][:, list(LOAD_CELL), 2].sum(axis=1) / G)
         back = max(0, len(times) - 1 - window)
         recent = np.array(left_upper[back]) - np.array(left_upper[-1])
         flowing = np.isfinite(first_leave)
@@ -275,12 +275,13 @@ def run_sandglass_batch(parameter_sets, preset="tiny", seeds=0, *, device=None,
         end_sample[new] = len(times) - 1
         limited[new] = ~(quiet | arched)[new]
         ended |= new
-        energy = pile_energy() if np.any(ended & ~done) else None
+        energy = pile_energy(x_all, act_all) if np.any(ended & ~done) else None
         for w in np.flatnonzero(ended & ~done):
             rested = energy[w] < threshold
             if rested or t - times[end_sample[w]] >= p.rest_s:
-                act = sim.active(w)
-                piles[w] = (sim.positions(w)[act], sim.radii(w)[act], t)
+                sl = slices[w]
+                act = act_all[sl]
+                piles[w] = (x_all[sl][act], sim.model.radius[sl][act], t)
                 at_rest[w], done[w] = rested, True
         if done.all():
             break
@@ -431,11 +432,8 @@ def write_outputs(record: dict, directory) -> list:
 # Command line
 # ----------------------------------------------------------------------------------
 def build_parser() -> argparse.ArgumentParser:
-    p = common.OneLineParser(prog="demwarp twin sandglass",
-                             description="sandglass test (Adilet et al. 2021): discharge "
-                                         "mass and time, the pile's angle and height")
-    common.add_common_arguments(p, PRESETS, default="paper")
-    return p
+    return common.twin_parser("sandglass", "sandglass test (Adilet et al. 2021): discharge "
+                                           "mass and time, the pile's angle and height", PRESETS)
 
 
 def _from_args(args) -> dict:
