@@ -9,6 +9,12 @@ forces acting on it from its own neighbour list, so no force sum uses atomics an
 result does not depend on thread order: the same input on the same device gives the
 same trajectory, and worlds run together give the same trajectories as worlds run alone.
 
+Rigid clumps (:mod:`demwarp.clumps`) are bodies of member spheres: the force kernel
+works on the members (members of one body are never neighbours), ``clump_end`` sums each
+body's force and torque over its members in their fixed order, and ``clump_begin`` /
+``clump_end`` integrate the bodies (velocity Verlet for the centre, the splitting of
+Dullweber, Leimkuhler and McLachlan for the rotation) and place the members.
+
 Walls are analytic: kind 1 is a flat annulus (a plane of outer radius ``radius``, which
 may be huge, with a hole of radius ``inner``), kind 2 a finite cylinder shell (radius,
 length along the axis from the origin), kind 3 a cone frustum shell (radius ``radius``
@@ -188,6 +194,138 @@ def _build(S):
         if wp.length(pos_i - x_ref[i]) > half_skin:
             rebuild[0] = 1
 
+    # ------------------------------------------------------------------ rigid clumps
+    Q = wp.types.quaternion(S)
+
+    @wp.func
+    def turn(q: Q, lb: V, e: V, inertia: S, h: S):
+        """Free rotation about the principal axis ``e`` for ``h``: the body turns by
+        (lb . e) h / I about e, its body-frame angular momentum lb turns back."""
+        r = wp.quat_from_axis_angle(e, wp.dot(lb, e) / inertia * h)
+        return q * r, wp.quat_rotate_inv(r, lb)
+
+    @wp.func
+    def free_rotation(q: Q, momentum: V, inertia: V, h: S):
+        """The orientation after a free rotation for ``h`` at angular momentum
+        ``momentum`` (world frame), by the symmetric splitting of Dullweber, Leimkuhler
+        and McLachlan (1997) into exact rotations about the principal axes
+        x h/2, y h/2, z h, y h/2, x h/2: symplectic and time-reversible, it conserves the
+        angular momentum exactly and the energy to O(h^2) without drift."""
+        lb = wp.quat_rotate_inv(q, momentum)
+        ex = V(S(1.0), S(0.0), S(0.0))
+        ey = V(S(0.0), S(1.0), S(0.0))
+        ez = V(S(0.0), S(0.0), S(1.0))
+        half = S(0.5) * h
+        q, lb = turn(q, lb, ex, inertia[0], half)
+        q, lb = turn(q, lb, ey, inertia[1], half)
+        q, lb = turn(q, lb, ez, inertia[2], h)
+        q, lb = turn(q, lb, ey, inertia[1], half)
+        q, lb = turn(q, lb, ex, inertia[0], half)
+        return wp.normalize(q)
+
+    @wp.func
+    def angular_velocity(q: Q, momentum: V, inertia: V):
+        return wp.quat_rotate(q, wp.cw_div(wp.quat_rotate_inv(q, momentum), inertia))
+
+    @wp.kernel
+    def clump_begin(
+        body_x: wp.array(dtype=V), body_v: wp.array(dtype=V), body_q: wp.array(dtype=Q),
+        body_l: wp.array(dtype=V), body_f: wp.array(dtype=V), body_t: wp.array(dtype=V),
+        body_inv_mass: wp.array(dtype=S), body_inertia: wp.array(dtype=V),
+        body_active: wp.array(dtype=int), body_start: wp.array(dtype=int),
+        offsets: wp.array(dtype=V), x: wp.array(dtype=V), v: wp.array(dtype=V),
+        w: wp.array(dtype=V), dt: S, step: wp.array(dtype=int),
+    ):
+        """Rigid bodies, first half: kick the velocity and the angular momentum by dt/2,
+        drift the centre by dt, rotate freely by dt; place the members (positions,
+        velocities, spins).  Advances the clock."""
+        b = wp.tid()
+        if b == 0:
+            step[0] = step[0] + 1
+        if body_active[b] == 0:
+            return
+        vh = body_v[b] + body_f[b] * (S(0.5) * dt * body_inv_mass[b])
+        lh = body_l[b] + body_t[b] * (S(0.5) * dt)
+        xb = body_x[b] + vh * dt
+        inertia = body_inertia[b]
+        q = free_rotation(body_q[b], lh, inertia, dt)
+        body_v[b] = vh
+        body_l[b] = lh
+        body_x[b] = xb
+        body_q[b] = q
+        omega = angular_velocity(q, lh, inertia)
+        for k in range(body_start[b], body_start[b + 1]):
+            arm = wp.quat_rotate(q, offsets[k])
+            x[k] = xb + arm
+            v[k] = vh + wp.cross(omega, arm)
+            w[k] = omega
+
+    @wp.kernel
+    def clump_end(
+        body_x: wp.array(dtype=V), body_v: wp.array(dtype=V), body_q: wp.array(dtype=Q),
+        body_l: wp.array(dtype=V), body_f: wp.array(dtype=V), body_t: wp.array(dtype=V),
+        body_mass: wp.array(dtype=S), body_inertia: wp.array(dtype=V),
+        body_active: wp.array(dtype=int), body_start: wp.array(dtype=int),
+        body_world: wp.array(dtype=int),
+        x: wp.array(dtype=V), v: wp.array(dtype=V), w: wp.array(dtype=V),
+        f: wp.array(dtype=V), t: wp.array(dtype=V), active: wp.array(dtype=int),
+        gravity: V, x_ref: wp.array(dtype=V), half_skin: S,
+        sink_lo: wp.array(dtype=V), sink_hi: wp.array(dtype=V),
+        max_speed: S, dt: S, step: wp.array(dtype=int),
+        removed_step: wp.array(dtype=int), flags: wp.array(dtype=int),
+        rebuild: wp.array(dtype=int),
+    ):
+        """Rigid bodies, second half: the body's force (its weight at the centre of mass
+        plus its members' forces) and torque (the members' torques plus their forces'
+        moments about the centre), summed over the members in their fixed order; kick by
+        dt/2; the members' velocities and spins; sinks (a body whose centre leaves the
+        box is removed whole), sanity and skin checks on the members."""
+        b = wp.tid()
+        if body_active[b] == 0:
+            return
+        xb = body_x[b]
+        m = body_mass[b]
+        fb = gravity * m
+        tb = V()
+        first = body_start[b]
+        last = body_start[b + 1]
+        for k in range(first, last):
+            fb = fb + f[k]
+            tb = tb + t[k] + wp.cross(x[k] - xb, f[k])
+        body_f[b] = fb
+        body_t[b] = tb
+        vb = body_v[b] + fb * (S(0.5) * dt / m)
+        lb = body_l[b] + tb * (S(0.5) * dt)
+        wid = body_world[b]
+        lo = sink_lo[wid]
+        hi = sink_hi[wid]
+        if (xb[0] < lo[0] or xb[1] < lo[1] or xb[2] < lo[2]
+                or xb[0] > hi[0] or xb[1] > hi[1] or xb[2] > hi[2]):
+            body_active[b] = 0
+            body_v[b] = V()
+            body_l[b] = V()
+            for k in range(first, last):
+                active[k] = 0
+                removed_step[k] = step[0]
+                v[k] = V()
+                w[k] = V()
+            return
+        body_v[b] = vb
+        body_l[b] = lb
+        omega = angular_velocity(body_q[b], lb, body_inertia[b])
+        for k in range(first, last):
+            arm = x[k] - xb
+            vk = vb + wp.cross(omega, arm)
+            v[k] = vk
+            w[k] = omega
+            speed = wp.length(vk)
+            if not (wp.isfinite(speed) and wp.isfinite(wp.length(omega))) or speed > max_speed:
+                if flags[FLAG_BAD_PARTICLE] == INT_MAX:
+                    flags[FLAG_BAD_STEP] = step[0]
+                wp.atomic_min(flags, FLAG_BAD_PARTICLE, k)
+            if wp.length(x[k] - x_ref[k]) > half_skin:
+                rebuild[0] = 1
+
     # ------------------------------------------------------------------ neighbour list
     @wp.kernel
     def pack_positions(x: wp.array(dtype=V), world: wp.array(dtype=int),
@@ -231,7 +369,7 @@ def _build(S):
         packed: wp.array(dtype=wp.vec3), inv_cell: float, mask: int, bucket_size: int,
         bucket_count: wp.array(dtype=int), bucket_items: wp.array(dtype=int),
         x: wp.array(dtype=V), radius: wp.array(dtype=S), world: wp.array(dtype=int),
-        active: wp.array(dtype=int), skin: S, capacity: int,
+        body: wp.array(dtype=int), active: wp.array(dtype=int), skin: S, capacity: int,
         slot_stride: int, particle_stride: int,
         old_count: wp.array(dtype=int), old_index: wp.array(dtype=int),
         old_hist: wp.array(dtype=V), old_bond: wp.array(dtype=int),
@@ -241,7 +379,9 @@ def _build(S):
     ):
         """Neighbours within Ri + Rj + skin from the 27 surrounding cells, sorted by
         index, carrying each pair's tangential history and bond flag (a contact held in
-        tension) over from the previous list; clears the rebuild request."""
+        tension) over from the previous list; clears the rebuild request.  Members of
+        the same rigid body (``body``, each sphere its own otherwise) are not
+        neighbours."""
         i = wp.tid()
         base = i * particle_stride
         if i == 0:
@@ -253,6 +393,7 @@ def _build(S):
         pos_i = x[i]
         ri = radius[i]
         wid = world[i]
+        bi = body[i]
         ci = grid_cell(packed[i], inv_cell)
         cnt = int(0)
         for dx in range(-1, 2):
@@ -264,7 +405,8 @@ def _build(S):
                         j = bucket_items[b * bucket_size + s]
                         # a bucket may hold other cells (hash collisions): keep only
                         # this cell's particles, so that none is counted twice
-                        if j != i and world[j] == wid and grid_cell(packed[j], inv_cell) == c:
+                        if (body[j] != bi and world[j] == wid
+                                and grid_cell(packed[j], inv_cell) == c):
                             if wp.length(pos_i - x[j]) < ri + radius[j] + skin:
                                 if cnt < capacity:
                                     new_index[cnt * slot_stride + base] = j
@@ -298,7 +440,8 @@ def _build(S):
         new_count[i] = cnt
 
     return SimpleNamespace(
-        scalar=S, vec=V, Wall=Wall, wall_origin=wall_origin,
+        scalar=S, vec=V, quat=Q, Wall=Wall, wall_origin=wall_origin,
+        clump_begin=clump_begin, clump_end=clump_end, free_rotation=free_rotation,
         wall_closest_point=wall_closest_point, integrate_begin=integrate_begin,
         integrate_end=integrate_end, pack_positions=pack_positions,
         build_neighbor_list=build_neighbor_list, bin_particles=bin_particles,
@@ -327,7 +470,10 @@ def contact_kernel(precision: str, selection: dict):
     the list; a normal sub-model that holds contacts in tension (JKR) keeps a bonded
     contact down to its break overlap (below zero) and flags it in ``bond``; without
     them that code is not in the kernel.  With ``record[0]`` set, each wall's force and
-    torque from its contacts are added to ``wall_force`` and ``wall_torque``."""
+    torque from its contacts are added to ``wall_force`` and ``wall_torque``.
+    ``mass`` is the mass the body-force sub-model weighs (zero for the members of a
+    rigid clump, whose body carries its weight), ``contact_mass`` the one the contact
+    laws see (a clump member's is its body's, as LIGGGHTS' multisphere)."""
     from . import contact
 
     key = ("kernel", precision, tuple(sorted(selection.items())))
@@ -380,8 +526,8 @@ def contact_kernel(precision: str, selection: dict):
     @wp.kernel(module="unique")
     def contact_forces(
         x: wp.array(dtype=V), v: wp.array(dtype=V), w: wp.array(dtype=V),
-        radius: wp.array(dtype=S), mass: wp.array(dtype=S), world: wp.array(dtype=int),
-        active: wp.array(dtype=int),
+        radius: wp.array(dtype=S), mass: wp.array(dtype=S), contact_mass: wp.array(dtype=S),
+        world: wp.array(dtype=int), active: wp.array(dtype=int),
         nbr_count: wp.array(dtype=int), nbr_index: wp.array(dtype=int),
         nbr_hist: wp.array(dtype=V), nbr_bond: wp.array(dtype=int),
         slot_stride: int, particle_stride: int,
@@ -402,10 +548,10 @@ def contact_kernel(precision: str, selection: dict):
         vi = v[i]
         wi = w[i]
         ri = radius[i]
-        mi = mass[i]
+        mi = contact_mass[i]
         wid = world[i]
         p = pair_params[wid]
-        fi = body(p, gravity, vi, ri, mi)
+        fi = body(p, gravity, vi, ri, mass[i])
         ti = V()
         inertia_i = S(1.4) * mi * ri * ri  # inertia about the contact point, 7/5 m R^2
         # particle-particle contacts, in the sorted order of the neighbour list
@@ -431,7 +577,7 @@ def contact_kernel(precision: str, selection: dict):
                 nbr_bond[slot] = 1
             rstar = ri * rj / (ri + rj)
             n = d / r
-            mj = mass[j]
+            mj = contact_mass[j]
             mstar = mi * mj / (mi + mj)
             cri = ri - S(0.5) * dn
             crj = rj - S(0.5) * dn

@@ -15,7 +15,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from . import contact
+from . import clumps, contact
 from .materials import (BodyForces, ContactLaw, Material, effective_shear, effective_youngs,
                         get_material, wall_law_from)
 
@@ -279,6 +279,34 @@ class World:
     spins: np.ndarray | None = None
     label: str = ""
     body: BodyForces = field(default_factory=BodyForces)
+    clump: "Clumps | None" = None
+
+
+@dataclass
+class Clumps:
+    """The rigid bodies of a world of clumps: the template, and per body its centre of
+    mass, volume-equivalent radius, orientation (x, y, z, w), velocity and angular
+    velocity (the world's ``positions`` and ``radii`` are then the member spheres', body
+    after body)."""
+
+    template: clumps.Clump
+    positions: np.ndarray
+    radii: np.ndarray
+    orientations: np.ndarray
+    velocities: np.ndarray
+    spins: np.ndarray
+
+    def members(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Member positions, radii, velocities and spins, body after body."""
+        t = self.template
+        n, k = len(self.radii), t.n_spheres
+        d = 2.0 * self.radii
+        offsets = clumps.rotate(np.repeat(self.orientations, k, axis=0),
+                                np.tile(t.offsets, (n, 1)) * np.repeat(d, k)[:, None])
+        spins = np.repeat(self.spins, k, axis=0)
+        x = np.repeat(self.positions, k, axis=0) + offsets
+        v = np.repeat(self.velocities, k, axis=0) + np.cross(spins, offsets)
+        return x, np.outer(d, t.radii).ravel(), v, spins
 
 
 class ModelBuilder:
@@ -294,7 +322,8 @@ class ModelBuilder:
     def add_world(self, positions, radii, *, material: Material, law: ContactLaw,
                   box, walls=(), wall_law: ContactLaw | None = None,
                   velocities=None, spins=None, label: str = "",
-                  wall_overlap: float = 0.05, body: BodyForces | None = None) -> int:
+                  wall_overlap: float = 0.05, body: BodyForces | None = None,
+                  shape: clumps.Clump | None = None, orientations=None) -> int:
         """Add a world and return its index.
 
         positions (n x 3) [m] and radii (n) [m] of its particles, relative to the world's
@@ -304,6 +333,13 @@ class ModelBuilder:
         (:class:`BodyForces`, default none).  A particle overlapping a wall by more than
         ``wall_overlap`` of its radius is refused as a placement error (a bed taken from a
         settled, loaded state may pass a larger tolerance).
+
+        ``shape``: a :class:`demwarp.clumps.Clump` template (default, or one of a single
+        sphere: spheres).  Each particle is then a rigid clump: ``positions`` are the
+        centres of mass, ``radii`` the volume-equivalent radii, ``velocities`` and
+        ``spins`` the bodies' (spins about the centre of mass, in the world frame), and
+        ``orientations`` (n x 4, x y z w; default the template's own frame) turn the
+        template.
         """
         w = len(self.worlds)
         x = np.asarray(positions, dtype=float)
@@ -331,22 +367,37 @@ class ModelBuilder:
                     raise ValueError(f"world {w}: overlapping walls {a} "
                                      f"({walls[a].name or walls[a].kind}) and {b} "
                                      f"({walls[b].name or walls[b].kind}) are the same surface")
+        v = np.zeros_like(x) if velocities is None else np.asarray(velocities, float)
+        s = np.zeros_like(x) if spins is None else np.asarray(spins, float)
+        if v.shape != x.shape or s.shape != x.shape:
+            raise ValueError(f"world {w}: velocities and spins must have shape {x.shape}")
+        bodies = None
+        if shape is not None and not shape.is_sphere:
+            q = np.tile([0.0, 0.0, 0.0, 1.0], (len(r), 1)) if orientations is None \
+                else np.asarray(orientations, float)
+            if q.shape != (len(r), 4) or not np.all(np.isfinite(q)):
+                raise ValueError(f"world {w}: orientations must be {len(r)} finite "
+                                 f"quaternions (n x 4), got shape {q.shape}")
+            norm = np.linalg.norm(q, axis=1)
+            if np.any(norm < 1e-12):
+                raise ValueError(f"world {w}: orientation of particle "
+                                 f"{int(np.argmin(norm))} is a zero quaternion")
+            bodies = Clumps(shape, x, r, q / norm[:, None], v, s)
+            x, r, v, s = bodies.members()
+        per_body = 1 if bodies is None else shape.n_spheres
         for k, wall in enumerate(walls):
             if x.shape[0]:
                 gap = wall.surface_point_distance(x) - r
                 p = int(np.argmin(gap))
                 if gap[p] < -wall_overlap * r[p]:
                     raise ValueError(
-                        f"world {w}: particle {p} at {x[p].tolist()} overlaps wall {k} "
+                        f"world {w}: particle {p // per_body} at {x[p].tolist()} overlaps "
+                        f"wall {k} "
                         f"({wall.name or wall.kind}) by {-gap[p]:.3g} m "
                         f"({-gap[p] / r[p]:.0%} of its radius)")
-        v = np.zeros_like(x) if velocities is None else np.asarray(velocities, float)
-        s = np.zeros_like(x) if spins is None else np.asarray(spins, float)
-        if v.shape != x.shape or s.shape != x.shape:
-            raise ValueError(f"world {w}: velocities and spins must have shape {x.shape}")
         self.worlds.append(World(x, r, material, law, walls, (lo, hi),
                                  wall_law if wall_law is not None else wall_law_from(law),
-                                 v, s, label, BodyForces() if body is None else body))
+                                 v, s, label, BodyForces() if body is None else body, bodies))
         return w
 
     def finalize(self) -> "Model":
@@ -382,11 +433,69 @@ class Model:
         density = np.concatenate([np.full(len(w.radii), w.material.density) for w in worlds])
         self.mass = density * 4.0 / 3.0 * math.pi * self.radius**3
         self.world = np.repeat(np.arange(self.n_worlds), counts).astype(np.int32)
+        self.clumped = any(w.clump is not None for w in worlds)
+        if self.clumped:
+            self._pack_bodies()
         self.positions = np.concatenate([w.positions for w in worlds])
         self.velocities = np.concatenate([w.velocities for w in worlds])
         self.spins = np.concatenate([w.spins for w in worlds])
         self.box_lo = np.array([w.box[0] for w in worlds])
         self.box_hi = np.array([w.box[1] for w in worlds])
+
+    def _pack_bodies(self):
+        """The rigid bodies of a model with clumps (a sphere of a world without is a body
+        of one member): ``n_bodies``, ``body_start`` (first member of each body, members
+        contiguous), ``body_of`` (per member), ``body_world``, ``body_mass``,
+        ``body_inertia`` (principal moments, n_bodies x 3), ``body_positions``,
+        ``body_orientations``, ``body_velocities``, ``body_spins``, ``body_radius``
+        (volume-equivalent), ``member_offsets`` (body frame) and ``world_body_start``.
+        ``mass`` is then each member's share of its body's mass (by r^3), so that masses
+        summed over members are the bodies'."""
+        sizes, x, q, v, s, rb, mb, ib, off = [], [], [], [], [], [], [], [], []
+        for w in self.worlds:
+            rho = w.material.density
+            c = w.clump
+            if c is None:
+                n = len(w.radii)
+                sizes.append(np.ones(n, int))
+                x.append(w.positions)
+                q.append(np.tile([0.0, 0.0, 0.0, 1.0], (n, 1)))
+                v.append(w.velocities)
+                s.append(w.spins)
+                rb.append(w.radii)
+                m = rho * 4.0 / 3.0 * math.pi * w.radii**3
+                mb.append(m)
+                ib.append(np.repeat((0.4 * m * w.radii**2)[:, None], 3, axis=1))
+                off.append(np.zeros((n, 3)))
+                continue
+            t, n = c.template, len(c.radii)
+            d = 2.0 * c.radii
+            sizes.append(np.full(n, t.n_spheres))
+            x.append(c.positions)
+            q.append(c.orientations)
+            v.append(c.velocities)
+            s.append(c.spins)
+            rb.append(c.radii)
+            m = rho * math.pi / 6.0 * d**3
+            mb.append(m)
+            ib.append(np.outer(m * d * d, t.inertia))
+            off.append((t.offsets[None] * d[:, None, None]).reshape(-1, 3))
+        sizes = np.concatenate(sizes)
+        self.n_bodies = len(sizes)
+        self.body_start = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int32)
+        self.body_of = np.repeat(np.arange(self.n_bodies), sizes).astype(np.int32)
+        self.body_world = self.world[self.body_start[:-1]]
+        self.world_body_start = np.searchsorted(self.body_start, self.world_start).astype(np.int64)
+        self.body_positions = np.concatenate(x)
+        self.body_orientations = np.concatenate(q)
+        self.body_velocities = np.concatenate(v)
+        self.body_spins = np.concatenate(s)
+        self.body_radius = np.concatenate(rb)
+        self.body_mass = np.concatenate(mb)
+        self.body_inertia = np.concatenate(ib)
+        self.member_offsets = np.concatenate(off)
+        cube = self.radius**3
+        self.mass = self.body_mass[self.body_of] * cube / np.bincount(self.body_of, cube)[self.body_of]
 
     def world_slice(self, w: int) -> slice:
         if not 0 <= w < self.n_worlds:

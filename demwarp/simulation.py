@@ -25,7 +25,7 @@ import time as _time
 import numpy as np
 import warp as wp
 
-from . import contact
+from . import clumps, contact
 from . import kernels
 from .materials import check_time_step, time_step_limits
 from .model import Model
@@ -93,6 +93,32 @@ class State:
         self.flags = wp.array(flags, dtype=int, device=device)
         self.rebuild = wp.ones(1, dtype=int, device=device)
         self.allocate_neighbors(capacity, device, V)
+        if not model.clumped:
+            # a sphere is its own body: it weighs and meets others with its own mass
+            self.body_of = arr(np.arange(n), int)
+            self.weight_mass = self.contact_mass = self.mass
+            return
+        # rigid clumps: the members carry no weight (their body does) and meet others
+        # with their body's mass; the bodies' state
+        self.body_of = arr(model.body_of, int)
+        self.weight_mass = wp.zeros(n, dtype=S, device=device)
+        self.contact_mass = arr(model.body_mass[model.body_of], S)
+        nb = model.n_bodies
+        self.body_x = arr(model.body_positions, V)
+        self.body_v = arr(model.body_velocities, V)
+        self.body_q = arr(model.body_orientations, kern.quat)
+        self.body_l = arr(angular_momentum(model.body_orientations, model.body_inertia,
+                                           model.body_spins), V)
+        self.body_f = wp.zeros(nb, dtype=V, device=device)
+        self.body_t = wp.zeros(nb, dtype=V, device=device)
+        self.body_mass = arr(model.body_mass, S)
+        self.body_inv_mass = arr(1.0 / model.body_mass, S)
+        self.body_inertia = arr(model.body_inertia, V)
+        self.body_active = wp.ones(nb, dtype=int, device=device)
+        self.body_start = arr(model.body_start, int)
+        self.body_world = arr(model.body_world, int)
+        self.offsets = arr(model.member_offsets, V)
+
 
     def allocate_neighbors(self, capacity: int, device, V, keep=None):
         """(Re)allocate the neighbour list (count, index, tangential history, bond flag)
@@ -124,6 +150,14 @@ class State:
         """Memory slot of (neighbour k, particle i) as a (capacity, n) table."""
         k, i = np.meshgrid(np.arange(capacity), np.arange(self.n), indexing="ij")
         return k * self.n + i if cuda else k + i * capacity
+
+
+def angular_momentum(orientations, inertia, spins) -> np.ndarray:
+    """World-frame angular momenta R diag(I) R^T w of bodies with principal moments
+    ``inertia`` (n x 3), orientations (n x 4, x y z w) and angular velocities ``spins``."""
+    r = clumps.rotation_matrices(orientations)
+    body = np.einsum("nji,nj->ni", r, np.asarray(spins, float)) * inertia
+    return np.einsum("nij,nj->ni", r, body)
 
 
 class Control:
@@ -377,20 +411,36 @@ class Solver:
         S = kern.scalar
         dt = S(self.dt)
         self._graph = None
-        self._begin = wp.launch(kern.integrate_begin, state.n, device=dev, record_cmd=True,
-                                inputs=[state.x, state.v, state.w, state.f, state.t,
-                                        state.inv_mass, state.inv_inertia, state.active, dt,
-                                        state.step])
-        self._end = wp.launch(kern.integrate_end, state.n, device=dev, record_cmd=True,
-                              inputs=[state.x, state.v, state.w, state.f, state.t,
-                                      state.inv_mass, state.inv_inertia, state.active,
-                                      state.world, state.x_ref, S(0.5 * self.skin),
-                                      self.sink_lo, self.sink_hi, S(self.max_speed), dt,
-                                      state.step, state.removed_step, state.flags,
-                                      state.rebuild])
+        checks = [S(0.5 * self.skin), self.sink_lo, self.sink_hi, S(self.max_speed), dt,
+                  state.step, state.removed_step, state.flags, state.rebuild]
+        if self.model.clumped:
+            bodies = [state.body_x, state.body_v, state.body_q, state.body_l, state.body_f,
+                      state.body_t]
+            self._begin = wp.launch(
+                kern.clump_begin, self.model.n_bodies, device=dev, record_cmd=True,
+                inputs=[*bodies, state.body_inv_mass, state.body_inertia, state.body_active,
+                        state.body_start, state.offsets, state.x, state.v, state.w, dt,
+                        state.step])
+            self._end = wp.launch(
+                kern.clump_end, self.model.n_bodies, device=dev, record_cmd=True,
+                inputs=[*bodies, state.body_mass, state.body_inertia, state.body_active,
+                        state.body_start, state.body_world, state.x, state.v, state.w,
+                        state.f, state.t, state.active, kern.vec(*self.model.gravity),
+                        state.x_ref, *checks])
+        else:
+            self._begin = wp.launch(kern.integrate_begin, state.n, device=dev,
+                                    record_cmd=True,
+                                    inputs=[state.x, state.v, state.w, state.f, state.t,
+                                            state.inv_mass, state.inv_inertia, state.active,
+                                            dt, state.step])
+            self._end = wp.launch(kern.integrate_end, state.n, device=dev, record_cmd=True,
+                                  inputs=[state.x, state.v, state.w, state.f, state.t,
+                                          state.inv_mass, state.inv_inertia, state.active,
+                                          state.world, state.x_ref, *checks])
         self._forces = wp.launch(
             self.force_kernel, state.n, device=dev, record_cmd=True,
-            inputs=[state.x, state.v, state.w, state.radius, state.mass, state.world,
+            inputs=[state.x, state.v, state.w, state.radius, state.weight_mass,
+                    state.contact_mass, state.world,
                     state.active, *state.nbr, *state.strides, self.pair_params,
                     control.walls, self.wall_params, state.wall_hist, state.wall_bond,
                     self.model.n_walls, kern.vec(*self.model.gravity), dt,
@@ -411,7 +461,7 @@ class Solver:
                   inputs=[state.packed, state.active, *grid[:3], *grid[3:], state.flags])
         wp.launch(kern.build_neighbor_list, state.n, device=dev,
                   inputs=[state.packed, *grid, state.x, state.radius, state.world,
-                          state.active, kern.scalar(self.skin + self.reach), state.capacity,
+                          state.body_of, state.active, kern.scalar(self.skin + self.reach), state.capacity,
                           *state.strides, *state.nbr, *state.scratch, state.x_ref,
                           state.flags, state.rebuild])
 
@@ -523,9 +573,13 @@ class Solver:
             else:   # it flew out of its world's box (the sink stopped it) since
                 what = (f"went faster than max_speed {self.max_speed} m/s (or not finite) and "
                         f"then left its world's box at {np.round(x, 6).tolist()} m")
+            who = f"particle {local} (global {bad})"
+            if self.model.clumped:
+                body = int(self.model.body_of[bad])
+                who = (f"particle {body - int(self.model.world_body_start[w])} (a clump; "
+                       f"its member sphere {bad - int(self.model.body_start[body])})")
             raise SimulationError(
-                f"world {w}, step {int(flags[kernels.FLAG_BAD_STEP])}, particle {local} "
-                f"(global {bad}): {what}; the time step {self.dt:.3g} s may be unstable "
+                f"world {w}, step {int(flags[kernels.FLAG_BAD_STEP])}, {who}: {what}; the time step {self.dt:.3g} s may be unstable "
                 f"(limit {self.limits.limit:.3g} s) or a force too strong for it")
 
 
@@ -631,8 +685,54 @@ class Simulation:
     def radii(self, world: int | None = None) -> np.ndarray:
         return self._per_world(self.model.radius, world)
 
+    def bodies(self, world: int | None = None) -> dict:
+        """The particles as bodies: ``positions`` (centres of mass), ``radii``
+        (volume-equivalent), ``orientations`` (x, y, z, w), ``velocities``, ``spins``
+        (angular velocities, world frame), ``masses`` and ``active``, one row per
+        particle (a clump's, or a sphere's, whose orientation is not tracked and reads as
+        the identity).  What a twin needs to build a new model from a settled one
+        (``add_world(positions, radii, shape=..., orientations=..., ...)``)."""
+        m = self.model
+        if not m.clumped:
+            n = m.n_particles
+            out = dict(positions=self.positions(), radii=m.radius.copy(),
+                       orientations=np.tile([0.0, 0.0, 0.0, 1.0], (n, 1)),
+                       velocities=self.velocities(), spins=self.spins(),
+                       masses=m.mass.copy(), active=self.active())
+            return out if world is None else {k: v[m.world_slice(world)] for k, v in out.items()}
+        st = self.state
+        q = st.body_q.numpy().astype(float)
+        lw = st.body_l.numpy().astype(float)
+        r = clumps.rotation_matrices(q)
+        spins = np.einsum("nij,nj->ni", r, np.einsum("nji,nj->ni", r, lw) / m.body_inertia)
+        out = dict(positions=st.body_x.numpy().astype(float), radii=m.body_radius.copy(),
+                   orientations=q, velocities=st.body_v.numpy().astype(float), spins=spins,
+                   masses=m.body_mass.copy(), active=st.body_active.numpy().astype(bool))
+        if world is None:
+            return out
+        m.world_slice(world)
+        sl = slice(int(m.world_body_start[world]), int(m.world_body_start[world + 1]))
+        return {k: v[sl] for k, v in out.items()}
+
+    def particle_counts(self) -> np.ndarray:
+        """Active particles (spheres, or clumps: bodies) of each world."""
+        m = self.model
+        if m.clumped:
+            act = self.state.body_active.numpy()
+            return np.bincount(m.body_world, act, minlength=m.n_worlds).astype(np.int64)
+        return np.bincount(m.world, self.state.active.numpy(),
+                           minlength=m.n_worlds).astype(np.int64)
+
     def kinetic_energy(self) -> np.ndarray:
-        """Translational + rotational kinetic energy of each world's active particles [J]."""
+        """Translational + rotational kinetic energy of each world's active particles [J]
+        (of clumps: of their bodies, 1/2 M v^2 + 1/2 w . L)."""
+        if self.model.clumped:
+            b = self.bodies()
+            spin = self.state.body_l.numpy().astype(float)
+            e = 0.5 * b["masses"] * (b["velocities"]**2).sum(1) \
+                + 0.5 * (b["spins"] * spin).sum(1)
+            e = np.where(b["active"], e, 0.0)
+            return np.bincount(self.model.body_world, e, minlength=self.model.n_worlds)
         m = self.model.mass
         v = self.state.v.numpy().astype(float)
         w = self.state.w.numpy().astype(float)

@@ -427,10 +427,7 @@ def box_fill(n: int, diameters: np.ndarray, lo, hi, rng: np.random.Generator, *,
 
 def kinetic_energy_per_particle(sim) -> np.ndarray:
     """Kinetic energy per active particle of each world [J] (0 for an emptied world)."""
-    ke = sim.kinetic_energy()
-    act = sim.active()
-    counts = np.array([act[sim.model.world_slice(w)].sum() for w in range(sim.model.n_worlds)])
-    return ke / np.maximum(counts, 1)
+    return sim.kinetic_energy() / np.maximum(sim.particle_counts(), 1)
 
 
 @dataclass
