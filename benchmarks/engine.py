@@ -1,12 +1,16 @@
 """Engine throughput: particle-steps per second on a dense settled bed, full model
 (Hertz-Mindlin with history, CDT rolling friction, SJKR cohesion on).
 
-    python benchmarks/engine.py [--device cpu|cuda] [--quick] [--json]
+    python benchmarks/engine.py [--device cpu|cuda] [--quick] [--json] [--clumps]
 
 CPU: one bed (20,000 particles; 4,000 with --quick) settled in a 40 mm tube, then timed,
 and the same settled bed, particle count and time step run by LIGGGHTS 3.8 (1 process)
 when ``liggghts`` is installed.  CUDA: one big bed (tiles of a settled block side by side
 in a box) of 1e4 to 4e6 particles, and batches of 256 to 4096 worlds of 2,000 particles.
+``--clumps``: instead, a settled bed of rigid dimers (aspect ratio 1.5, members of
+1.0-1.2 mm) against a settled bed of as many spheres of the members' sizes, in the same
+run: member-sphere steps per second of each (20,000 spheres on the CPU, 4,000 with
+--quick; 200,000 on CUDA).
 """
 
 from __future__ import annotations
@@ -21,10 +25,11 @@ import time
 import numpy as np
 import warp as wp
 
-from twins import liggghts
+from demwarp import clumps
 from demwarp.materials import ContactLaw, Material
 from demwarp.model import ModelBuilder, Wall, lattice_fill
 from demwarp.simulation import Simulation
+from twins import liggghts
 
 MATERIAL = Material(5.0e6, 0.3, 1000.0)
 LAW = ContactLaw(restitution=0.5, mu_s=0.5, mu_r=0.1, ced=2.0e4)
@@ -38,15 +43,20 @@ def tube_walls(radius: float, height: float):
             Wall.cylinder([0, 0, 0], [0, 0, 1], radius, height, name="tube")]
 
 
-def settle_tube_bed(n: int, device: str, seed: int = 0, settle_s: float = 0.15):
-    """n spheres of 1.0-1.2 mm poured from a loose lattice into a 40 mm tube and settled."""
+def settle_tube_bed(n: int, device: str, seed: int = 0, settle_s: float = 0.15,
+                    shape=clumps.SPHERE, tube_radius: float = TUBE_R):
+    """n spheres of 1.0-1.2 mm poured from a loose lattice into a 40 mm tube and settled
+    (or n / members clumps of ``shape`` whose members have those sizes)."""
     rng = np.random.default_rng(seed)
-    d = rng.uniform(1.0e-3, 1.2e-3, n)
-    x = lattice_fill(n, d, radius=TUBE_R, z0=0.0, rng=rng)
+    k = shape.n_spheres
+    d = rng.uniform(1.0e-3, 1.2e-3, n // k) / (2.0 * float(shape.radii.max()))
+    x = lattice_fill(len(d), d * shape.extent, radius=tube_radius, z0=0.0, rng=rng)
     top = float(x[:, 2].max()) + 0.01
+    span = tube_radius + 0.01
     b = ModelBuilder()
-    b.add_world(x, d / 2, material=MATERIAL, law=LAW, walls=tube_walls(TUBE_R, top),
-                box=([-0.03, -0.03, -0.01], [0.03, 0.03, top]))
+    b.add_world(x, d / 2, material=MATERIAL, law=LAW, walls=tube_walls(tube_radius, top),
+                box=([-span, -span, -0.01], [span, span, top]), shape=shape,
+                orientations=None if k == 1 else shape.random_orientations(len(d), rng))
     sim = Simulation(b.finalize(), dt=DT, skin=SKIN, device=device)
     sim.run(settle_s)
     return sim
@@ -138,13 +148,37 @@ def cuda_rows(quick: bool):
     return rows
 
 
+def clump_rows(device: str, quick: bool):
+    """Member-sphere steps per second of a dimer bed and of a sphere bed with as many
+    spheres of the members' sizes, settled alike, timed in the same run."""
+    n = (4000 if quick else 20000) if device == "cpu" else 200_000
+    steps = (1000 if quick else 2000) if device == "cpu" else 2000
+    radius = TUBE_R * math.sqrt(n / 20000)
+    name = (f"cpu ({platform.processor() or platform.machine()})" if device == "cpu"
+            else wp.get_device("cuda").name)
+    rows = []
+    for label, shape in (("spheres", clumps.SPHERE), ("dimers AR 1.5", clumps.dimer(1.5))):
+        sim = settle_tube_bed(n, device, shape=shape, tube_radius=radius)
+        rows.append(row("demwarp", name, sim.model.n_particles, 1, steps,
+                        time_steps(sim, steps), precision="float32", shape=label,
+                        bodies=int(getattr(sim.model, "n_bodies", sim.model.n_particles))))
+        del sim
+    rows[1]["of_spheres"] = rows[1]["particle_steps_per_s"] / rows[0]["particle_steps_per_s"]
+    return rows
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--device", default="cpu", choices=["cpu", "cuda"])
     p.add_argument("--quick", action="store_true")
     p.add_argument("--json", action="store_true")
+    p.add_argument("--clumps", action="store_true",
+                   help="a dimer bed against a sphere bed of as many spheres")
     a = p.parse_args(argv)
-    rows = cpu_rows(a.quick) if a.device == "cpu" else cuda_rows(a.quick)
+    if a.clumps:
+        rows = clump_rows(a.device, a.quick)
+    else:
+        rows = cpu_rows(a.quick) if a.device == "cpu" else cuda_rows(a.quick)
     if a.json:
         print(json.dumps(rows, indent=1))
         return 0
@@ -152,7 +186,8 @@ def main(argv=None):
           f"{'seconds':>8} {'particle-steps/s':>16}")
     for r in rows:
         print(f"{r['code']:9} {r['device'][:28]:28} {r['particles']:>10} {r['worlds']:>6} "
-              f"{r['steps']:>6} {r['seconds']:>8.3f} {r['particle_steps_per_s']:>16.3e}")
+              f"{r['steps']:>6} {r['seconds']:>8.3f} {r['particle_steps_per_s']:>16.3e}"
+              + (f"  {r['shape']}" if "shape" in r else ""))
     return 0
 
 

@@ -87,6 +87,24 @@ class Clump:
         size = np.sort(hi - lo)
         return cls(body, radius, moments / volume / d_eq**2, float(size[-1] / size[0]), name)
 
+    def bounding_spheroid(self) -> tuple[float, float]:
+        """Length and width (per equivalent diameter) of the smallest spheroid about the
+        principal x axis, of the clump's own length over width, that holds every member:
+        a loose fill of clumps aligned along one axis is a fill of these spheroids, that
+        is of spheres stretched along it."""
+        lo = (self.offsets - self.radii[:, None]).min(axis=0)
+        hi = (self.offsets + self.radii[:, None]).max(axis=0)
+        length, width = float(hi[0] - lo[0]), float(max(hi[1] - lo[1], hi[2] - lo[2]))
+        if self.is_sphere:
+            return length, width
+        # points on the members' surfaces, against the spheroid of those semi-axes
+        t = np.linspace(0.0, math.pi, 33)
+        rim = np.column_stack([np.cos(t), np.sin(t)])          # (x, rho) half circle
+        x = self.offsets[:, :1] + self.radii[:, None] * rim[None, :, 0]
+        rho = np.hypot(self.offsets[:, 1:2], self.offsets[:, 2:3]) + self.radii[:, None] * rim[None, :, 1]
+        k = math.sqrt(float(np.max((x / (0.5 * length))**2 + (rho / (0.5 * width))**2)))
+        return k * length, k * width
+
     def scaled(self, diameter: float) -> tuple[np.ndarray, np.ndarray]:
         """Member offsets and radii [m] of a clump of volume-equivalent ``diameter``."""
         return self.offsets * diameter, self.radii * diameter
@@ -190,9 +208,10 @@ def _spheroid_members(aspect_ratio: float, n: int) -> tuple[np.ndarray, np.ndarr
 
 
 def ellipsoid_spheres(aspect_ratio: float) -> int:
-    """The default member count of :func:`ellipsoid`: the fewest (>= 3) for which each
-    pair of neighbours overlaps by at least half the smaller one's radius."""
-    for n in range(3, 200):
+    """The default member count of :func:`ellipsoid`: the fewest odd number (>= 3; odd,
+    so that a member at the centre gives the spheroid's full width) for which each pair
+    of neighbours overlaps by at least half the smaller one's radius."""
+    for n in range(3, 200, 2):
         c, r = _spheroid_members(aspect_ratio, n)
         gap = np.diff(c)
         if np.all(gap <= r[1:] + r[:-1] - 0.5 * np.minimum(r[1:], r[:-1])):
@@ -242,3 +261,14 @@ def rotation_matrices(q: np.ndarray) -> np.ndarray:
     q = np.asarray(q, float).reshape(-1, 4)
     eye = np.eye(3)
     return np.stack([rotate(q, eye[k]) for k in range(3)], axis=2)
+
+
+def multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hamilton products a b of quaternions (x, y, z, w; rows broadcast): the rotation b,
+    then a."""
+    a = np.asarray(a, float)
+    b = np.asarray(b, float)
+    av, aw = a[..., :3], a[..., 3:4]
+    bv, bw = b[..., :3], b[..., 3:4]
+    return np.concatenate([aw * bv + bw * av + np.cross(av, bv),
+                           aw * bw - np.sum(av * bv, axis=-1, keepdims=True)], axis=-1)

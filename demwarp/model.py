@@ -497,6 +497,19 @@ class Model:
         cube = self.radius**3
         self.mass = self.body_mass[self.body_of] * cube / np.bincount(self.body_of, cube)[self.body_of]
 
+    def particle_slice(self, w: int) -> slice:
+        """World ``w``'s rows of per-particle arrays: its spheres, or of a model with
+        clumps its bodies (as :meth:`demwarp.simulation.Simulation.bodies` lists them)."""
+        sl = self.world_slice(w)
+        if self.clumped:
+            return slice(int(self.world_body_start[w]), int(self.world_body_start[w + 1]))
+        return sl
+
+    def particle_count(self, w: int) -> int:
+        """Particles of world ``w``: its spheres, or its clumps (not their members)."""
+        sl = self.particle_slice(w)
+        return sl.stop - sl.start
+
     def world_slice(self, w: int) -> slice:
         if not 0 <= w < self.n_worlds:
             raise ValueError(f"world index {w!r} out of range 0..{self.n_worlds - 1}")

@@ -699,7 +699,7 @@ class Simulation:
                        orientations=np.tile([0.0, 0.0, 0.0, 1.0], (n, 1)),
                        velocities=self.velocities(), spins=self.spins(),
                        masses=m.mass.copy(), active=self.active())
-            return out if world is None else {k: v[m.world_slice(world)] for k, v in out.items()}
+            return out if world is None else {k: v[m.particle_slice(world)] for k, v in out.items()}
         st = self.state
         q = st.body_q.numpy().astype(float)
         lw = st.body_l.numpy().astype(float)
@@ -710,8 +710,7 @@ class Simulation:
                    masses=m.body_mass.copy(), active=st.body_active.numpy().astype(bool))
         if world is None:
             return out
-        m.world_slice(world)
-        sl = slice(int(m.world_body_start[world]), int(m.world_body_start[world + 1]))
+        sl = m.particle_slice(world)
         return {k: v[sl] for k, v in out.items()}
 
     def particle_counts(self) -> np.ndarray:

@@ -265,3 +265,20 @@ def test_clump_worlds_are_deterministic_and_independent_of_the_batch():
     pair = clump_bed(shape, 40, 3, duration=0.05, worlds=2)
     assert np.array_equal(pair.positions(0), alone.positions(0))
     assert pair.bodies(1)["positions"].shape == (40, 3)
+
+
+# ----------------------------------------------------------------------------- twins
+def test_heap_of_elongated_clumps_stands_steeper_than_spheres_at_mu_r_zero():
+    """Jenkins 2024 (Fig. 12): without rolling friction, spheres barely heap (2.1 deg) and
+    superquadric ellipsoids of aspect ratio 2 stand at 20.3 deg.  At ``tiny`` (seed 0,
+    mu_s 0.5, e 0.5, no cohesion) the twin gave 10.8 deg for spheres and 41.1 deg for
+    clumps of 5 spheres filling an AR 2 ellipsoid (their lumps interlock more than a
+    smooth superquadric's surface)."""
+    from twins import heap
+    base = dict(mu_r=0.0, mu_s=0.5, restitution=0.5, ced=0.0)
+    spheres, clumped = heap.run_heap_batch([base, dict(base, aspect_ratio=2.0)], "tiny", 0)
+    assert spheres["status"] == clumped["status"] == "ok"
+    assert clumped["n_particles"] == spheres["n_particles"]       # bodies, not members
+    assert clumped["fill_mass_g"] == pytest.approx(spheres["fill_mass_g"])
+    assert spheres["angle_of_repose_deg"] < 15.0
+    assert clumped["angle_of_repose_deg"] > spheres["angle_of_repose_deg"] + 15.0

@@ -137,12 +137,15 @@ def run_box_batch(parameter_sets, preset="tiny", seeds=0, *, device=None,
         rng = np.random.default_rng(seed)
         n = common.fill_count(side * p.overfill, side * side, sizes)
         d = sizes.sample(n, rng)
-        x = lattice_fill(n, d, radius=0.5 * side, z0=0.0, rng=rng)
+        reach = d * common.particle_shape(params).extent
+        x = lattice_fill(n, reach, radius=0.5 * side, z0=0.0, rng=rng)
+        top = float(x[:, 2].max()) + reach.max()
         b.add_world(x, 0.5 * d, material=common.particle_material(p, params),
                     law=common.contact_law(params), wall_law=common.wall_law(params),
                     body=common.body_forces(params),
-                    walls=_box(side, max(column, float(x[:, 2].max()) + d.max()), schedule),
-                    box=([-side, -side, -side], [side, side, 3 * column]))
+                    walls=_box(side, max(column, top), schedule),
+                    box=([-side, -side, -side], [side, side, max(3 * column, top + side)]),
+                    **common.shape_arguments(params, n, rng))
     dt = common.time_step_of(p, sets[0])
     sim = Simulation(b.finalize(), dt=dt, device=device)
     sim.run(p.fill_s)
@@ -154,13 +157,17 @@ def run_box_batch(parameter_sets, preset="tiny", seeds=0, *, device=None,
     b = ModelBuilder()
     kept = []
     for w, params in enumerate(sets):
-        x, r = sim.positions(w), sim.radii(w)
-        act = sim.active(w) & (x[:, 2] <= side)
-        kept.append((x[act], r[act]))
+        bodies = sim.bodies(w)
+        x, r = bodies["positions"], bodies["radii"]
+        act = bodies["active"] & (x[:, 2] <= side)
+        shape = common.particle_shape(params)
+        kept.append(r[act])
         b.add_world(x[act], r[act], material=common.particle_material(p, params),
                     law=common.contact_law(params), wall_law=common.wall_law(params),
-                    body=common.body_forces(params), walls=_box(side, side + 2 * r.max()),
-                    box=([-side, -side, -side], [side, side, 3 * side]), wall_overlap=0.5)
+                    body=common.body_forces(params),
+                    walls=_box(side, side + 2 * r.max() * shape.extent),
+                    box=([-side, -side, -side], [side, side, 3 * side]), wall_overlap=0.5,
+                    shape=shape, orientations=bodies["orientations"][act])
     dev = str(sim.device)
     del sim
     sim = Simulation(b.finalize(), dt=dt, device=device)
@@ -175,7 +182,7 @@ def run_box_batch(parameter_sets, preset="tiny", seeds=0, *, device=None,
         mass = float(-force[:, 2].sum() / G)
         floor_mass = float(-force[0, 2] / G)
         counted = float(sim.model.mass[sim.model.world_slice(w)].sum())
-        x, r = kept[w]
+        r = kept[w]
         solid = float((4.0 / 3.0 * math.pi * r**3).sum()) / side**3
         status = "ok" if rest.at_rest[w] else "timeout"
         out.append(common.make_record(
@@ -186,7 +193,8 @@ def run_box_batch(parameter_sets, preset="tiny", seeds=0, *, device=None,
             bulk_density_kg_m3=mass / side**3, load_cell_mass_g=1e3 * mass,
             floor_mass_g=1e3 * floor_mass, particle_mass_g=1e3 * counted,
             solid_fraction=solid, particle_density_kg_m3=p.density, side_mm=1e3 * side,
-            final={"positions": x, "radii": r, "walls": _box(side, side)}))
+            final={"positions": sim.positions(w), "radii": sim.radii(w),
+                   "walls": _box(side, side)}))
     return out
 
 

@@ -30,6 +30,7 @@
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import math
 import sys
@@ -38,6 +39,7 @@ from pathlib import Path
 
 import numpy as np
 
+from demwarp import clumps
 from demwarp.materials import (BODY_PARAMETERS, EXTENSIONS, WALL_PARAMETERS, BodyForces,
                                ContactLaw, Material, Parameter)
 from demwarp.materials import PARAMETERS as ENGINE_PARAMETERS
@@ -52,14 +54,21 @@ PARAMETERS = {**ENGINE_PARAMETERS, **{p.name: p for p in (
               search=(5.0e7, 1.5e8), low_open=True, tied_to="preset"),
     Parameter("poisson", "1", None, (0.0, 0.499), "particle Poisson's ratio",
               search=(0.2, 0.4), tied_to="preset"),
+    Parameter("aspect_ratio", "1", 1.0, (1.0, 6.0),
+              "particle aspect ratio: rigid clumps of spheres filling a prolate ellipsoid "
+              "of the particle's volume (1: spheres)", search=(1.0, 4.0)),
+    Parameter("clump_spheres", "1", 0.0, (0.0, 64.0),
+              "spheres per clump (0: the fewest that overlap by half a radius)",
+              search=(0.0, 16.0)),
 )}}
 """The parameter catalogue: every parameter a twin takes, with unit, null value, range,
 meaning, default and default search bounds.  The engine's (the contact law's,
 :data:`demwarp.materials.PARAMETERS`), ``psd_width``, the spread of the size
 distribution in log-diameter about its D[4,3]
-(:meth:`demwarp.materials.SizeDistribution.widened`), and the particles' elastic
+(:meth:`demwarp.materials.SizeDistribution.widened`), the particles' elastic
 properties ``shear_modulus`` and ``poisson`` (the preset's unless given; the EDEM
-papers screen them, :func:`particle_material`).  CLI flags, study designs,
+papers screen them, :func:`particle_material`), and their shape, ``aspect_ratio`` and
+``clump_spheres`` (:func:`particle_shape`).  CLI flags, study designs,
 discrepancy candidates, dataset attributes and the README table derive from it."""
 PARAMETER_NAMES = tuple(n for n, p in PARAMETERS.items() if p.kind == "base")
 
@@ -176,6 +185,35 @@ def particle_material(preset: "Preset", params: dict) -> Material:
                                params.get("poisson", base.poisson), base.density)
 
 
+@functools.lru_cache(maxsize=64)
+def _ellipsoid(aspect_ratio: float, spheres: int) -> clumps.Clump:
+    return clumps.ellipsoid(aspect_ratio, spheres or None)
+
+
+def particle_shape(params: dict) -> clumps.Clump:
+    """The particles' shape of a parameter set: spheres (:data:`demwarp.clumps.SPHERE`)
+    at ``aspect_ratio`` 1, the null value; otherwise rigid clumps of ``clump_spheres``
+    spheres (0: :func:`demwarp.clumps.ellipsoid_spheres`) filling a prolate ellipsoid of
+    that aspect ratio (:func:`demwarp.clumps.ellipsoid`), of the volume of the sphere
+    the size distribution gives."""
+    params = parse_parameters(params)
+    n = params.get("clump_spheres", 0.0)
+    if n != int(n) or n == 1:
+        raise ValueError(f"clump_spheres must be 0 (the default count) or a whole number "
+                         f">= 2, got {n!r}")
+    return _ellipsoid(params.get("aspect_ratio", 1.0), int(n))
+
+
+def shape_arguments(params: dict, n: int, rng: np.random.Generator) -> dict:
+    """The ``shape`` and ``orientations`` (uniformly random, drawn from ``rng`` for clumps
+    only, so that a sphere fill stays as it was) of :meth:`ModelBuilder.add_world` for
+    ``n`` particles of a parameter set."""
+    shape = particle_shape(params)
+    if shape.is_sphere:
+        return {"shape": shape}
+    return {"shape": shape, "orientations": shape.random_orientations(n, rng)}
+
+
 def wall_law(params: dict) -> ContactLaw:
     """The particle-wall law: the particle set without wall cohesion (reference twins)."""
     return wall_law_from(contact_law(params), cohesion=False)
@@ -191,7 +229,8 @@ def time_step_of(preset: "Preset", params: dict, period: float | None = None,
     Materials of walls of their own (a stiffer wall shortens the contact time)."""
     law = contact_law(params)
     wall = wall_law(params)
-    limits = time_step_limits(0.5 * particle_sizes(preset, params).d_min,
+    smallest = particle_sizes(preset, params).d_min * float(particle_shape(params).radii.min())
+    limits = time_step_limits(smallest,
                               particle_material(preset, params),
                               1.0, min(law.restitution_at(1.0), wall.restitution_at(1.0)),
                               walls=walls, surface_energy=law.surface_energy,
@@ -386,17 +425,19 @@ def to_jsonable(obj):
 # ----------------------------------------------------------------------------------
 def tube_fill(n: int, sizes: SizeDistribution, rng: np.random.Generator, *,
               tube_radius: float, z0: float = 0.0, center_xy=(0.0, 0.0),
-              margin: float | None = None):
-    """A seeded loose start of ``n`` spheres drawn from ``sizes`` inside a vertical tube
-    of ``tube_radius`` from height ``z0`` up: (positions n x 3, radii n).  The spheres sit
-    on a jittered lattice (shuffled sizes), ``margin`` (default a tenth of the largest
-    diameter) clear of the tube wall; released, they rain down and settle."""
+              margin: float | None = None, shape: clumps.Clump = clumps.SPHERE):
+    """A seeded loose start of ``n`` particles drawn from ``sizes`` inside a vertical tube
+    of ``tube_radius`` from height ``z0`` up: (centres n x 3, radii n; of clumps, the
+    volume-equivalent radii).  They sit on a jittered lattice (shuffled sizes) spaced
+    for ``shape``'s extent, ``margin`` (default a tenth of the largest diameter) clear of
+    the tube wall; released, they rain down and settle."""
     from demwarp.model import lattice_fill
 
     d = sizes.sample(int(n), rng)
+    reach = d * shape.extent
     gap = 0.1 * float(d.max()) if margin is None else float(margin)
-    x = lattice_fill(int(n), d, center_xy=center_xy, radius=tube_radius - gap, z0=z0 + gap,
-                     rng=rng)
+    x = lattice_fill(int(n), reach, center_xy=center_xy, radius=tube_radius - gap,
+                     z0=z0 + gap, rng=rng)
     return x, 0.5 * d
 
 
@@ -656,6 +697,9 @@ def add_common_arguments(parser: argparse.ArgumentParser, presets: dict,
         unit = "" if p.unit == "1" else f" [{p.unit}]"
         parser.add_argument(*flags, dest=name, type=float, default=None, metavar="X",
                             help=f"{p.meaning}{unit} ({default})")
+    parser.add_argument("--shape", default=None, choices=["sphere", "clump"],
+                        help="particle shape: sphere (default) or clump, rigid clumps of "
+                             "spheres of --aspect-ratio > 1 (--clump-spheres of them)")
     parser.add_argument("--seed", type=int, default=0, help="fill seed (default 0)")
     parser.add_argument("--device", default=None,
                         help="Warp device, e.g. cpu or cuda:0 (default: Warp's default)")
@@ -670,8 +714,17 @@ def add_common_arguments(parser: argparse.ArgumentParser, presets: dict,
 
 
 def parameters_from_args(args) -> ParameterSet:
-    """The parameter set of the catalogue flags given on the command line."""
-    return parse_parameters(**{name: getattr(args, name) for name in PARAMETERS})
+    """The parameter set of the catalogue flags given on the command line; ``--shape``
+    must agree with ``--aspect-ratio`` (a clump's is above 1, a sphere's 1)."""
+    params = parse_parameters(**{name: getattr(args, name) for name in PARAMETERS})
+    shape = getattr(args, "shape", None)
+    ratio = params.get("aspect_ratio", 1.0)
+    if shape == "clump" and ratio == 1.0:
+        raise ValueError("--shape clump needs --aspect-ratio above 1 (1 is a sphere)")
+    if shape == "sphere" and ratio != 1.0:
+        raise ValueError(f"--shape sphere has aspect ratio 1, got --aspect-ratio {ratio:g}; "
+                         f"use --shape clump")
+    return params
 
 
 def emit(record: dict, as_json: bool, summary) -> None:

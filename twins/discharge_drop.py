@@ -222,10 +222,11 @@ def run_drop_batch(parameter_sets, preset="tiny", seeds=0, *, device=None,
         sizes = common.particle_sizes(p, params)
         rng = np.random.default_rng(seed)
         d = sizes.sample(n, rng)
+        reach = d * common.particle_shape(params).extent
         margin = 0.05 * d.max()
-        x = common.box_fill(n, d, [-A + margin, -0.5 * p.gap + margin, z_fill],
+        x = common.box_fill(n, reach, [-A + margin, -0.5 * p.gap + margin, z_fill],
                             [A - margin, 0.5 * p.gap - margin], rng)
-        top = float(x[:, 2].max()) + d.max()
+        top = float(x[:, 2].max()) + reach.max()
         walls = rig_walls(p, top, open_at, float(d.min()), float(d.max()))
         if p.rig_material != "acrylic":
             # the acrylic parts keep the seed's calibrated particle-acrylic values; the
@@ -238,7 +239,8 @@ def run_drop_batch(parameter_sets, preset="tiny", seeds=0, *, device=None,
                     law=common.contact_law(params), wall_law=common.wall_law(params),
                     body=common.body_forces(params), walls=walls,
                     box=([-span, -0.5 * p.gap - 0.01, -0.02], [span, 0.5 * p.gap + 0.01,
-                                                              top + 0.02]))
+                                                              top + 0.02]),
+                    **common.shape_arguments(params, n, rng))
     dt = common.time_step_of(p, sets[0], walls=[ACRYLIC, rig])
     sim = Simulation(b.finalize(), dt=dt, device=device)
     nw = len(sets)
@@ -258,13 +260,15 @@ def run_drop_batch(parameter_sets, preset="tiny", seeds=0, *, device=None,
     apex = [np.full(n, -np.inf) for _ in range(nw)]
     chunk = max(1, int(round(p.sample_s / dt)))
     plate_point, normal = p.plate()
+    bodies = [sim.model.particle_slice(w) for w in range(nw)]
     while sim.time - t_start < p.record_s - 1e-12:
         sim.step(chunk)
-        x, v, r = sim.positions(), sim.velocities(), sim.radii()
-        free = (sim.active() & (v[:, 2] > 0) & (x[:, 2] < zc - p.drum_radius - r)
+        now = sim.bodies()          # the particles' centres (of clumps: their bodies')
+        x, v, r = now["positions"], now["velocities"], now["radii"]
+        free = (now["active"] & (v[:, 2] > 0) & (x[:, 2] < zc - p.drum_radius - r)
                 & ((x - plate_point) @ normal > 2 * r) & (x[:, 0] > a))
         reach = np.where(free, x[:, 2] + v[:, 2] ** 2 / (2 * G), -np.inf)
-        for w, sl in enumerate(slices):
+        for w, sl in enumerate(bodies):
             np.maximum(apex[w], reach[sl], out=apex[w])
         say(f"recording: t = {sim.time:.2f} s")
     window = sim.time - t_start

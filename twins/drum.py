@@ -102,6 +102,7 @@ from pathlib import Path
 
 import numpy as np
 
+from demwarp import clumps
 from demwarp.materials import SizeDistribution, finite_number, reference_medium_distribution
 from twins import common
 from twins import measure
@@ -299,17 +300,25 @@ def loose_gas(diameters, rng: np.random.Generator, *, diameter: float = DRUM_DIA
                      f"(solid fraction too high)")
 
 
-def tilt_bed(positions, angle_deg: float) -> np.ndarray:
+ALONG_AXIS = np.array([0.0, 0.0, math.sqrt(0.5), math.sqrt(0.5)])
+"""The orientation that turns a clump's long (x) axis onto the drum axis (+y)."""
+
+
+def tilt_bed(positions, angle_deg: float, orientations=None):
     """Positions turned rigidly by ``angle_deg`` about the drum axis (+y) in the drum's sense
     of rotation (the left side rises), as the drum would carry the bed in solid-body
-    rotation; the 50 mL segment still fits the round drum exactly."""
+    rotation; the 50 mL segment still fits the round drum exactly.  With
+    ``orientations`` (n x 4, of clumps), returns (positions, orientations turned alike)."""
     a = math.radians(float(angle_deg))
     x = np.array(positions, float, copy=True)
     c, s = math.cos(a), math.sin(a)
     x0, z0 = x[:, 0].copy(), x[:, 2].copy()
     x[:, 0] = c * x0 + s * z0
     x[:, 2] = -s * x0 + c * z0
-    return x
+    if orientations is None:
+        return x
+    turn = np.array([0.0, math.sin(0.5 * a), 0.0, math.cos(0.5 * a)])
+    return x, clumps.multiply(turn, orientations)
 
 
 def drum_walls(rpm: float = 0.0, diameter: float = DRUM_DIAMETER_M,
@@ -394,7 +403,8 @@ def bed_angle_deg(positions, radii) -> float:
 # Simulation stages
 # ----------------------------------------------------------------------------------
 def _world_arrays(sim):
-    """Positions and radii of the active particles of every world (lists)."""
+    """Positions and radii of the active particles (spheres, or clumps' members) of every
+    world (lists)."""
     x = sim.positions()
     act = sim.active()
     r = sim.model.radius
@@ -418,7 +428,7 @@ def _energy_per_mass(sim) -> np.ndarray:
 def _pour_and_cut(sets, seeds, preset: DrumPreset, device):
     """Stage 1: pour an excess into the static drum (one world per parameter set), settle
     until at rest (:func:`twins.common.settle_until_rest`), cut at the 50 mL level.
-    Returns (list of (positions, radii) after the cut, fill info list, simulated s, the
+    Returns (list of (centres, radii, orientations) after the cut, fill info list, simulated s, the
     fill Simulation)."""
     from demwarp.model import ModelBuilder
     from demwarp.simulation import Simulation
@@ -428,30 +438,40 @@ def _pour_and_cut(sets, seeds, preset: DrumPreset, device):
     for params, seed in zip(sets, seeds):
         rng = np.random.default_rng(seed)
         sizes = common.particle_sizes(preset, params)
+        shape = common.particle_shape(params)
         d = sizes.sample(pour_count(sizes), rng)
-        x = loose_gas(d, rng)
+        # clumps start aligned with the drum axis: a gas of their bounding spheroids,
+        # that is of spheres squeezed along the axis and stretched back
+        length, width = shape.bounding_spheroid()
+        x = loose_gas(d * width, rng, depth=DRUM_DEPTH_M * width / length)
+        x[:, 1] *= length / width
         b.add_world(x, 0.5 * d, material=common.particle_material(preset, params),
                     law=common.contact_law(params),
                     wall_law=common.wall_law(params), body=common.body_forces(params),
-                    walls=drum_walls(0.0, margin=sizes.d_max), box=_sink_box())
+                    walls=drum_walls(0.0, margin=sizes.d_max * shape.extent),
+                    box=_sink_box(), shape=shape,
+                    orientations=np.tile(ALONG_AXIS, (len(d), 1)))
     sim = Simulation(b.finalize(), dt=common.time_step_of(preset, sets[0]), device=device)
     rest = common.settle_until_rest(sim, preset.rest_energy(), preset.fill_max_s,
                                check_s=preset.check_s, min_time=preset.fill_min_s)
     at_rest, rest_time = rest.at_rest, rest.time_s
     beds, info = [], []
     for w, (x, r) in enumerate(_world_arrays(sim)):
-        keep = x[:, 2] < z50
+        bodies = sim.bodies(w)
+        keep = bodies["active"] & (bodies["positions"][:, 2] < z50)
         # the poured surface must lie above the level everywhere (else the count is short)
         img = measure.binarise_occupancy(measure.drum_occupancy_image(x[:, [0, 2]], r, DRUM_DIAMETER_M,
                                                           px=200))
         top = measure.interface(img, crop=0.2) * DRUM_DIAMETER_M / img.shape[0]
         excess_ok = bool(np.nanmin(top) > z50) if np.isfinite(top).any() else False
-        kept_vol = float((4.0 / 3.0 * math.pi * r[keep] ** 3).sum())
-        beds.append((x[keep], r[keep]))
+        kept_vol = float((4.0 / 3.0 * math.pi * bodies["radii"][keep] ** 3).sum())
+        beds.append((bodies["positions"][keep], bodies["radii"][keep],
+                     bodies["orientations"][keep]))
         info.append({
             "method": "pour-and-cut: excess poured into the static drum, settled, "
                       "everything with its centre above the 50 mL level removed",
-            "n_poured": int(len(r)), "n_particles": int(keep.sum()), "level_m": z50,
+            "n_poured": int(len(bodies["radii"])), "n_particles": int(keep.sum()),
+            "level_m": z50,
             "volume_m3": FILL_VOLUME_M3,
             "packing_fraction": kept_vol / FILL_VOLUME_M3,
             "bulk_density_kg_m3": kept_vol * preset.density / FILL_VOLUME_M3,
@@ -626,13 +646,15 @@ def run_drum_batch(parameter_sets, rpm=DEFAULT_RPM, preset="tiny", seeds=0, *, d
     del fill_sim
 
     b = ModelBuilder()
-    for params, (x, r) in zip(sets, beds):
-        x = tilt_bed(x, p.pretilt_deg)
+    for params, (x, r, q) in zip(sets, beds):
+        x, q = tilt_bed(x, p.pretilt_deg, q)
+        shape = common.particle_shape(params)
         for v in speeds:
             b.add_world(x, r, material=common.particle_material(p, params),
                         law=common.contact_law(params),
                         wall_law=common.wall_law(params), body=common.body_forces(params),
-                        walls=drum_walls(v, margin=2.0 * float(r.max())), box=_sink_box(),
+                        walls=drum_walls(v, margin=2.0 * float(r.max()) * shape.extent),
+                        box=_sink_box(), shape=shape, orientations=q,
                         wall_overlap=0.25)  # a settled, loaded bed: its overlaps are real
     sim = Simulation(b.finalize(), dt=common.time_step_of(p, sets[0]), device=device)
     cam = _Camera(sim, p)

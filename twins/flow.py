@@ -195,10 +195,13 @@ def build_flow_model(parameter_sets, preset: FlowPreset, seeds, orifices_mm):
     slide = preset.opening == "slide"
     for params, seed in zip(parameter_sets, seeds):
         sizes = common.particle_sizes(preset, params)
-        x, r = common.tube_fill(flow_count(preset, sizes), sizes, np.random.default_rng(seed),
-                           tube_radius=TUBE_RADIUS)
+        shape = common.particle_shape(params)
+        rng = np.random.default_rng(seed)
+        x, r = common.tube_fill(flow_count(preset, sizes), sizes, rng,
+                                tube_radius=TUBE_RADIUS, shape=shape)
+        particles = common.shape_arguments(params, len(r), rng)
         d_max = 2.0 * float(r.max())
-        length = max(TUBE_HEIGHT, float((x[:, 2] + r).max()) + 2.0 * d_max)
+        length = max(TUBE_HEIGHT, float((x[:, 2] + r * shape.extent).max()) + 2.0 * d_max)
         law, wlaw = common.contact_law(params), common.wall_law(params)
         material = common.particle_material(preset, params)
         body = common.body_forces(params)
@@ -215,7 +218,8 @@ def build_flow_model(parameter_sets, preset: FlowPreset, seeds, orifices_mm):
             lo = [-PLATE_RADIUS - 0.02, -PLATE_RADIUS - 0.02, -t - 2.0 * d_max]
             hi = [PLATE_RADIUS + 0.02, PLATE_RADIUS + 0.02, length + 0.05]
             b.add_world(x, r, material=material, law=law, wall_law=wlaw, walls=walls,
-                        body=body, box=(lo, hi), label=f"flow D {D:g} mm seed {seed}")
+                        body=body, box=(lo, hi), label=f"flow D {D:g} mm seed {seed}",
+                        **particles)
             masses.append(mass)
     return b.finalize(), np.array(masses)
 
@@ -391,7 +395,7 @@ def run_flow_batch(parameter_sets, preset="tiny", seeds=0, *, orifices=None, dev
         rec = common.make_record(
             "flow", preset, params, seed, simulated_s=float(end_step[list(ws)].max() * sim.dt),
             wall_s=wall_s, dt_s=float(sim.dt),
-            device=sim.device, n_particles=int(model.world_start[i * no + 1] - model.world_start[i * no]),
+            device=sim.device, n_particles=model.particle_count(i * no),
             status="ok", base=base,
             units={"orifice_mm": "mm", "mass_flow_g_s": "g s-1", "bulk_density_kg_m3": "kg m-3",
                    "flowing_density_kg_m3": "kg m-3", "flowing_density_mean_kg_m3": "kg m-3",

@@ -110,9 +110,10 @@ def run_funnel_batch(parameter_sets, preset="tiny", seeds=0, *, device=None,
         sizes = common.particle_sizes(p, params)
         rng = np.random.default_rng(seed)
         d = sizes.sample(int(p.count), rng)
-        x = lattice_fill(int(p.count), d, radius=0.9 * p.top_radius, z0=z_out + p.cone_height,
-                         rng=rng)
-        collar = float(x[:, 2].max()) + d.max() - (z_out + p.cone_height)
+        reach = d * common.particle_shape(params).extent
+        x = lattice_fill(int(p.count), reach, radius=0.9 * p.top_radius,
+                         z0=z_out + p.cone_height, rng=rng)
+        collar = float(x[:, 2].max()) + reach.max() - (z_out + p.cone_height)
         gate_w = 2.4 * p.outlet_radius
         walls = [Wall.disc([0, 0, 0], [0, 0, 1], p.tray_radius, material=STEEL, name="tray"),
                  Wall.cone([0, 0, z_out], [0, 0, 1], p.outlet_radius, p.top_radius,
@@ -130,7 +131,8 @@ def run_funnel_batch(parameter_sets, preset="tiny", seeds=0, *, device=None,
                     law=common.contact_law(params), wall_law=common.wall_law(params),
                     body=common.body_forces(params), walls=walls,
                     box=([-span, -span, -0.02], [span, span, z_out + p.cone_height + collar
-                                                 + 0.02]))
+                                                 + 0.02]),
+                    **common.shape_arguments(params, len(d), rng))
     dt = common.time_step_of(p, sets[0], walls=[STEEL])
     sim = Simulation(b.finalize(), dt=dt, device=device)
     sim.run(open_at + p.discharge_s)

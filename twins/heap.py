@@ -137,10 +137,12 @@ def build_heap_model(parameter_sets, preset: HeapPreset, seeds):
     masses = []
     for params, seed in zip(parameter_sets, seeds):
         sizes = common.particle_sizes(preset, params)
-        x, r = common.tube_fill(heap_count(preset, sizes), sizes, np.random.default_rng(seed),
-                           tube_radius=TUBE_RADIUS)
+        shape = common.particle_shape(params)
+        rng = np.random.default_rng(seed)
+        x, r = common.tube_fill(heap_count(preset, sizes), sizes, rng,
+                                tube_radius=TUBE_RADIUS, shape=shape)
         d_max = 2.0 * float(r.max())
-        top = float((x[:, 2] + r).max())
+        top = float((x[:, 2] + r * shape.extent).max())
         length = top + 2.0 * d_max
         walls = [Wall.disc([0, 0, 0], [0, 0, 1], SUPPORT_RADIUS, name="support"),
                  Wall.cylinder([0, 0, 0], [0, 0, 1], TUBE_RADIUS, length, name="tube")]
@@ -148,7 +150,7 @@ def build_heap_model(parameter_sets, preset: HeapPreset, seeds):
         b.add_world(x, r, material=common.particle_material(preset, params),
                     law=common.contact_law(params),
                     wall_law=common.wall_law(params), body=common.body_forces(params),
-                    walls=walls,
+                    walls=walls, **common.shape_arguments(params, len(r), rng),
                     box=([-half, -half, -2.0 * d_max], [half, half, length + 0.05]),
                     label=f"heap seed {seed}")
         masses.append(float((preset.density * 4.0 / 3.0 * math.pi * r**3).sum()))
@@ -290,7 +292,7 @@ def run_heap_batch(parameter_sets, preset="tiny", seeds=0, *, device=None,
                    "view_angles_rad": res["view_angles_rad"], "px_per_m": preset.px_per_m}
         rec = common.make_record(
             "heap", preset, sets[w], seeds[w], simulated_s=t_end[w], wall_s=wall_s,
-            device=sim.device, n_particles=int(model.world_start[w + 1] - model.world_start[w]),
+            device=sim.device, n_particles=model.particle_count(w),
             status=status, base=base, dt_s=float(sim.dt),
             units={"angle_of_repose_deg": "deg", "angle_of_repose_std_deg": "deg",
                    "angle_of_repose_views_deg": "deg", "view_angles_deg": "deg",

@@ -117,9 +117,10 @@ def run_cone_batch(parameter_sets, preset="tiny", seeds=0, *, device=None,
         sizes = common.particle_sizes(p, params)
         rng = np.random.default_rng(seed)
         diam = sizes.sample(int(p.count), rng)
-        x = lattice_fill(int(p.count), diam, radius=(p.funnel_bottom - 0.5) * d, z0=0.0,
+        reach = diam * common.particle_shape(params).extent
+        x = lattice_fill(int(p.count), reach, radius=(p.funnel_bottom - 0.5) * d, z0=0.0,
                          rng=rng)
-        top = float(x[:, 2].max()) + diam.max()
+        top = float(x[:, 2].max()) + reach.max()
         # a funnel tall enough to hold the loose lattice while it settles
         height = max(p.funnel_height * d, top)
         slope = (p.funnel_top - p.funnel_bottom) * d / (p.funnel_height * d)
@@ -133,7 +134,8 @@ def run_cone_batch(parameter_sets, preset="tiny", seeds=0, *, device=None,
                     law=common.contact_law(params), wall_law=common.wall_law(params),
                     body=common.body_forces(params), walls=[plate, funnel],
                     box=([-span, -span, -2 * d],
-                         [span, span, height + lift_s * p.lift_speed + 4 * d]))
+                         [span, span, height + lift_s * p.lift_speed + 4 * d]),
+                    **common.shape_arguments(params, len(diam), rng))
     dt = common.time_step_of(p, sets[0])
     sim = Simulation(b.finalize(), dt=dt, device=device)
     sim.run(p.fill_s + lift_s)

@@ -194,9 +194,10 @@ def run_sandglass_batch(parameter_sets, preset="tiny", seeds=0, *, device=None,
         rng = np.random.default_rng(seed)
         n = p.count(sizes)
         d = sizes.sample(n, rng)
-        x = lattice_fill(n, d, radius=p.upper_radius - 0.05 * d.max(),
+        reach = d * common.particle_shape(params).extent
+        x = lattice_fill(n, reach, radius=p.upper_radius - 0.05 * d.max(),
                          z0=z_up + p.ring_height, rng=rng, jitter=0.05, gap=1.02)
-        top = float(x[:, 2].max()) + d.max()
+        top = float(x[:, 2].max()) + reach.max()
         walls = _walls(p, z_up, top, open_at, float(d.min()), float(d.max()))
         rigs.append([wall for k, wall in enumerate(walls)
                      if k not in (LEFT_PLUG, RIGHT_PLUG)])     # the plugs have slid away
@@ -204,7 +205,8 @@ def run_sandglass_batch(parameter_sets, preset="tiny", seeds=0, *, device=None,
         b.add_world(x, 0.5 * d, material=common.particle_material(p, params),
                     law=common.contact_law(params), wall_law=common.wall_law(params),
                     body=common.body_forces(params), walls=walls,
-                    box=([-span, -span, -0.01], [span, span, top + 0.02]))
+                    box=([-span, -span, -0.01], [span, span, top + 0.02]),
+                    **common.shape_arguments(params, n, rng))
         fills.append(n)
     dt = common.time_step_of(p, sets[0], walls=[ACRYLIC])
     sim = Simulation(b.finalize(), dt=dt, device=device)
