@@ -7,7 +7,7 @@
 (GranuHeap at the ``micro`` preset, lift speeds 40 and 80 mm/s, and GranuDrum at
 ``tiny-long``, 10, 25 and 40 rpm; mean of 3 seeds plus the noise of
 ``studies.discrepancy.NOISE``); the workflow then calibrates the base model (mu_r free),
-ranks the seven candidates and refits, holding out lift 80 mm/s and 40 rpm.  The test
+ranks the eight candidates and refits, holding out lift 80 mm/s and 40 rpm.  The test
 suite runs the heap-only version on the CPU (tests/test_discrepancy.py); heap data alone
 leave the wall and cohesion mechanisms nearly collinear with mu_r, and the drum's speed
 dependence is what should separate them.  Each case is one process (run them side by
@@ -35,6 +35,7 @@ CASES = {
     "wall_friction": ({"wall_friction": 0.4}, 0.0, "wall friction"),
     "wall_ced": ({"wall_ced": 1.5e4}, 0.0, "wall cohesion"),
     "psd_width": ({"psd_width": 1.8}, 0.0, "size distribution width"),
+    "shape": ({"aspect_ratio": 2.0}, 0.0, "particle shape (aspect ratio)"),
     "null": ({}, 0.0, None),
 }
 PRESETS = {"heap": "micro", "drum": "tiny-long"}

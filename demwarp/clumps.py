@@ -98,11 +98,13 @@ class Clump:
         if self.is_sphere:
             return length, width
         # points on the members' surfaces, against the spheroid of those semi-axes
-        t = np.linspace(0.0, math.pi, 33)
+        t = np.linspace(0.0, math.pi, 361)
         rim = np.column_stack([np.cos(t), np.sin(t)])          # (x, rho) half circle
         x = self.offsets[:, :1] + self.radii[:, None] * rim[None, :, 0]
-        rho = np.hypot(self.offsets[:, 1:2], self.offsets[:, 2:3]) + self.radii[:, None] * rim[None, :, 1]
-        k = math.sqrt(float(np.max((x / (0.5 * length))**2 + (rho / (0.5 * width))**2)))
+        rho = (np.hypot(self.offsets[:, 1:2], self.offsets[:, 2:3])
+               + self.radii[:, None] * rim[None, :, 1])
+        # (a 0.1 % margin covers the sampling of the rims)
+        k = 1.001 * math.sqrt(float(np.max((x / (0.5 * length))**2 + (rho / (0.5 * width))**2)))
         return k * length, k * width
 
     def scaled(self, diameter: float) -> tuple[np.ndarray, np.ndarray]:

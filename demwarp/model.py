@@ -412,7 +412,9 @@ class Model:
     Attributes: ``n_worlds``, ``n_walls`` (wall slots per world), ``n_particles``,
     ``radius``, ``mass``, ``world`` (per particle), ``world_start`` (first particle of each
     world), ``worlds`` (the :class:`World` records), ``gravity``, ``submodels`` (the
-    contact sub-model of each family, :func:`demwarp.contact.select`).
+    contact sub-model of each family, :func:`demwarp.contact.select`), ``clumped``
+    (whether some world has clumps: then the per-particle arrays hold the member
+    spheres, and :meth:`_pack_bodies` adds the bodies' arrays).
     """
 
     def __init__(self, worlds: list, gravity: np.ndarray, submodels: dict | None = None):
@@ -495,7 +497,8 @@ class Model:
         self.body_inertia = np.concatenate(ib)
         self.member_offsets = np.concatenate(off)
         cube = self.radius**3
-        self.mass = self.body_mass[self.body_of] * cube / np.bincount(self.body_of, cube)[self.body_of]
+        share = cube / np.bincount(self.body_of, cube)[self.body_of]
+        self.mass = self.body_mass[self.body_of] * share
 
     def particle_slice(self, w: int) -> slice:
         """World ``w``'s rows of per-particle arrays: its spheres, or of a model with

@@ -12,6 +12,12 @@ One step (velocity Verlet, as LIGGGHTS' nve/sphere):
    particle-wall contacts;
 4. ``integrate_end``: v += dt/2 f/m, w += dt/2 t/I; sinks; NaN / runaway check.
 
+With rigid clumps (:mod:`demwarp.clumps`) steps 1 and 4 act on the bodies instead
+(``clump_begin`` / ``clump_end``: the body's force and torque summed over its members in
+their fixed order, its centre by velocity Verlet, its rotation by the free-rotation
+splitting of Dullweber, Leimkuhler and McLachlan, its members placed from it); the
+members are the spheres of steps 2 and 3.
+
 The host never touches particle data during a run, except to read the small flag array
 every ``check_every`` steps (a NaN or runaway speed stops the run with the world, step and
 particle named).
@@ -118,7 +124,6 @@ class State:
         self.body_start = arr(model.body_start, int)
         self.body_world = arr(model.body_world, int)
         self.offsets = arr(model.member_offsets, V)
-
 
     def allocate_neighbors(self, capacity: int, device, V, keep=None):
         """(Re)allocate the neighbour list (count, index, tangential history, bond flag)
@@ -461,7 +466,8 @@ class Solver:
                   inputs=[state.packed, state.active, *grid[:3], *grid[3:], state.flags])
         wp.launch(kern.build_neighbor_list, state.n, device=dev,
                   inputs=[state.packed, *grid, state.x, state.radius, state.world,
-                          state.body_of, state.active, kern.scalar(self.skin + self.reach), state.capacity,
+                          state.body_of, state.active, kern.scalar(self.skin + self.reach),
+                          state.capacity,
                           *state.strides, *state.nbr, *state.scratch, state.x_ref,
                           state.flags, state.rebuild])
 
@@ -579,8 +585,9 @@ class Solver:
                 who = (f"particle {body - int(self.model.world_body_start[w])} (a clump; "
                        f"its member sphere {bad - int(self.model.body_start[body])})")
             raise SimulationError(
-                f"world {w}, step {int(flags[kernels.FLAG_BAD_STEP])}, {who}: {what}; the time step {self.dt:.3g} s may be unstable "
-                f"(limit {self.limits.limit:.3g} s) or a force too strong for it")
+                f"world {w}, step {int(flags[kernels.FLAG_BAD_STEP])}, {who}: {what}; the time "
+                f"step {self.dt:.3g} s may be unstable (limit {self.limits.limit:.3g} s) or a "
+                f"force too strong for it")
 
 
 class Simulation:

@@ -106,7 +106,8 @@ CANDIDATES = (
               "e(v) = e / (1 + s |v_n|) [s m-1]"),
     Candidate("air drag", "air_drag", 20.0, True,
               "interstitial air drag, as a multiple of still air's (1 = real air)"),
-    Candidate("particle shape (aspect ratio)", "aspect_ratio", 2.0, True,
+    # probed at 1.5 (3 spheres a clump): a third of the cost of AR 2's 5 spheres
+    Candidate("particle shape (aspect ratio)", "aspect_ratio", 1.5, True,
               "elongated particles: rigid clumps of spheres filling a prolate ellipsoid of "
               "this aspect ratio (1 = spheres)"),
 )

@@ -282,3 +282,57 @@ def test_heap_of_elongated_clumps_stands_steeper_than_spheres_at_mu_r_zero():
     assert clumped["fill_mass_g"] == pytest.approx(spheres["fill_mass_g"])
     assert spheres["angle_of_repose_deg"] < 15.0
     assert clumped["angle_of_repose_deg"] > spheres["angle_of_repose_deg"] + 15.0
+
+
+def test_bounding_spheroid_holds_the_members_and_the_drum_gas_does_not_overlap():
+    from twins import drum
+    from demwarp.model import Clumps
+    for t in (clumps.dimer(1.5), clumps.trimer(2.5), clumps.ellipsoid(3.0), ASYMMETRIC):
+        length, width = t.bounding_spheroid()
+        assert length >= width
+        # the farthest surface point of every member along random directions
+        u = np.random.default_rng(0).normal(size=(400, 3))
+        u /= np.linalg.norm(u, axis=1)[:, None]
+        p = (t.offsets[:, None, :] + t.radii[:, None, None] * u[None]).reshape(-1, 3)
+        inside = (p[:, 0] / (0.5 * length))**2 + (p[:, 1]**2 + p[:, 2]**2) / (0.5 * width)**2
+        assert inside.max() <= 1.0 + 1e-6
+    shape = clumps.ellipsoid(2.0)
+    d = np.full(300, 3e-3)
+    x, q = drum.clump_gas(d, shape, np.random.default_rng(1))
+    xm, rm, _, _ = Clumps(shape, x, d / 2, q, np.zeros_like(x), np.zeros_like(x)).members()
+    body = np.repeat(np.arange(len(d)), shape.n_spheres)
+    from scipy.spatial import cKDTree
+    pairs = cKDTree(xm).query_pairs(2 * rm.max(), output_type="ndarray")
+    pairs = pairs[body[pairs[:, 0]] != body[pairs[:, 1]]]
+    gap = np.linalg.norm(xm[pairs[:, 0]] - xm[pairs[:, 1]], axis=1) - rm[pairs].sum(1)
+    assert gap.min() > 0
+    hull = np.hypot(xm[:, 0], xm[:, 2]) + rm
+    assert hull.max() < 0.5 * drum.DRUM_DIAMETER_M
+    assert (xm[:, 1] - rm).min() > 0 and (xm[:, 1] + rm).max() < drum.DRUM_DEPTH_M
+    # spheres: the gas is loose_gas's, unchanged
+    rng_a, rng_b = np.random.default_rng(2), np.random.default_rng(2)
+    assert np.array_equal(drum.clump_gas(d, clumps.SPHERE, rng_a)[0], drum.loose_gas(d, rng_b))
+
+
+def test_bulk_box_of_clumps_weighs_its_bodies():
+    """The bulk box rebuilds its bed from the settled bodies after the cut: the load cell
+    weighs the clumps kept (their union's mass, as many as the spheres' volume)."""
+    from twins import bulk_box
+    rec = bulk_box.run_box_batch([dict(aspect_ratio=2.0)], "tiny", 0)[0]
+    assert rec["n_particles"] > 100
+    assert rec["load_cell_mass_g"] == pytest.approx(rec["particle_mass_g"], rel=0.05)
+    volume = rec["particle_mass_g"] / 1e3 / rec["particle_density_kg_m3"]
+    assert rec["solid_fraction"] == pytest.approx(volume / (rec["side_mm"] / 1e3)**3, rel=1e-9)
+
+
+def test_a_runaway_clump_is_named_with_world_step_and_particle():
+    from demwarp.simulation import SimulationError
+    b = ModelBuilder(gravity=(0, 0, 0))
+    for speed in (0.0, 80.0):
+        b.add_world([[0, 0, 0], [0.01, 0, 0]], [1e-3, 1e-3], material=MAT,
+                    law=ContactLaw(), box=BIG, shape=clumps.dimer(1.5),
+                    velocities=[[0, 0, 0], [0, 0, speed]])
+    sim = Simulation(b.finalize(), check_every=10)
+    with pytest.raises(SimulationError, match=r"world 1, step \d+, particle 1 \(a clump; its "
+                                              r"member sphere 0\)"):
+        sim.step(20)

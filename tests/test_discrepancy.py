@@ -227,3 +227,28 @@ def test_twin_hidden_extension_is_detected(hidden, ced, name, heap_cache, tmp_pa
     assert row["delta_bic"] < -6.0 and row["explained_share"] > 0.5, row
     assert res["chosen"] is not None
     assert res["heldout_error_extended"] < res["heldout_error_base"]
+
+
+@pytest.mark.xdist_group("discrepancy")
+def test_twin_hidden_shape_is_absorbed_by_rolling_friction(heap_cache, tmp_path):
+    """Elongated particles (AR 2 clumps, mu_r 0.15) measured, spheres as the base model,
+    mu_r free, heap data alone (``micro``, lift 40 and 80 mm/s, 80 held out).  What these
+    data support, asserted: nothing.  The spheres' rolling friction absorbs the shape
+    (fitted 0.32 +- 0.02, twice the truth, p = 0.28), so the fit looks fine, no extension
+    is warranted and the shape candidate explains none of the (noise-sized) residual.
+    This is the reason rolling friction stands in for shape in DEM (Jenkins 2024, Sect.
+    5.6.4) and why a calibrated mu_r is an effective value: telling shape from rolling
+    friction needs a second instrument (benchmarks/hidden_mechanisms.py, case
+    ``shape``)."""
+    fixed = dict(discrepancy.DEFAULT_FIXED, ced=0.0)
+    m = discrepancy.synthetic_measured(dict(fixed, mu_r=0.15, aspect_ratio=2.0),
+                                       cache=heap_cache / "truth-shape")
+    fwd = discrepancy.TwinForward(m, "micro", fixed=fixed, cache=heap_cache)
+    held = discrepancy.parse_holdout(m, ["lift_mm_s=80"])
+    res = discrepancy.diagnose(m, fwd, free=["mu_r"], holdout=held, n_rep=3, n_probe=2)
+    assert res["p_value_base"] > 0.01 and res["chosen"] is None, res["verdict"]
+    mu_r = res["base"]["estimate"]["mu_r"]
+    assert mu_r > 1.5 * 0.15, mu_r
+    shape = next(c for c in res["candidates"] if c["name"] == "particle shape (aspect ratio)")
+    assert not shape["delta_bic"] < -6.0
+

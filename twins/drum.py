@@ -304,6 +304,19 @@ ALONG_AXIS = np.array([0.0, 0.0, math.sqrt(0.5), math.sqrt(0.5)])
 """The orientation that turns a clump's long (x) axis onto the drum axis (+y)."""
 
 
+def clump_gas(diameters, shape, rng: np.random.Generator):
+    """:func:`loose_gas` for particles of ``shape`` of volume-equivalent ``diameters``:
+    (centres, orientations).  Clumps start aligned with the drum axis, as a gas of their
+    bounding spheroids: spheres squeezed along the axis, placed, and stretched back (a
+    random orientation would need the bounding sphere, and 50 mL with its excess would
+    not fit).  Spheres: the gas of :func:`loose_gas` itself."""
+    length, width = shape.bounding_spheroid()
+    x = loose_gas(np.asarray(diameters, float) * width, rng,
+                  depth=DRUM_DEPTH_M * width / length)
+    x[:, 1] *= length / width
+    return x, np.tile(ALONG_AXIS, (len(x), 1))
+
+
 def tilt_bed(positions, angle_deg: float, orientations=None):
     """Positions turned rigidly by ``angle_deg`` about the drum axis (+y) in the drum's sense
     of rotation (the left side rises), as the drum would carry the bed in solid-body
@@ -440,17 +453,12 @@ def _pour_and_cut(sets, seeds, preset: DrumPreset, device):
         sizes = common.particle_sizes(preset, params)
         shape = common.particle_shape(params)
         d = sizes.sample(pour_count(sizes), rng)
-        # clumps start aligned with the drum axis: a gas of their bounding spheroids,
-        # that is of spheres squeezed along the axis and stretched back
-        length, width = shape.bounding_spheroid()
-        x = loose_gas(d * width, rng, depth=DRUM_DEPTH_M * width / length)
-        x[:, 1] *= length / width
+        x, q = clump_gas(d, shape, rng)
         b.add_world(x, 0.5 * d, material=common.particle_material(preset, params),
                     law=common.contact_law(params),
                     wall_law=common.wall_law(params), body=common.body_forces(params),
                     walls=drum_walls(0.0, margin=sizes.d_max * shape.extent),
-                    box=_sink_box(), shape=shape,
-                    orientations=np.tile(ALONG_AXIS, (len(d), 1)))
+                    box=_sink_box(), shape=shape, orientations=q)
     sim = Simulation(b.finalize(), dt=common.time_step_of(preset, sets[0]), device=device)
     rest = common.settle_until_rest(sim, preset.rest_energy(), preset.fill_max_s,
                                check_s=preset.check_s, min_time=preset.fill_min_s)

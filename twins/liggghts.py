@@ -33,6 +33,7 @@ run_mesh_from_state(...)          -- run a custom deck with STL mesh walls from 
 heap_lift_from_state(...)         -- GranuHeap lift + settle with a moving mesh tube
 orifice_discharge_from_state(...) -- GranuFlow discharge through a mesh orifice plate
 funnel_discharge_from_state(...)  -- funnel heap: sliding gate, discharge, rest
+dimer_drop_multisphere(...)       -- one rigid multisphere clump dropped on a floor
 bed_height(positions, radii)      -- surface height of a bed (code independent)
 area_profile(positions, radii)    -- smoothed solid-area profile A(z)
 coordination_number(positions, radii) -- mean particle-particle contacts
@@ -139,6 +140,7 @@ __all__ = [
     "heap_lift_from_state",
     "orifice_discharge_from_state",
     "funnel_discharge_from_state",
+    "dimer_drop_multisphere",
 ]
 
 # Settled-bed reference numbers measured with this module (see the docstring).
@@ -1322,3 +1324,200 @@ def funnel_discharge_from_state(positions, radii, density, velocities=None,
                               wall_material=wall_material, workdir=workdir, timeout=timeout)
     res["gate_travel"] = float(gate_speed) * gate_steps * float(dt)
     return _rest_result(res, rest_energy)
+
+
+# --------------------------------------------------------------------------
+# a rigid multisphere clump dropped on a floor
+# --------------------------------------------------------------------------
+
+_MS_PROPS = (("x", "xcm", 3), ("v", "vcm", 3), ("w", "omega", 3), ("q", "quat", 4),
+             ("m", "masstotal", 1), ("I", "inertia", 3))
+"""(compute id, fix multisphere property, length) of the body's state read at the end."""
+
+
+def dimer_drop_multisphere(offsets, radii, *, density, youngs, poisson, restitution,
+                           position, orientation=(0.0, 0.0, 0.0, 1.0),
+                           velocity=(0.0, 0.0, 0.0), angular_velocity=(0.0, 0.0, 0.0),
+                           dt, duration, floor_z=0.0, mu_s=0.0, mu_r=0.0, gravity=True,
+                           ntry=10**7, mass=None, inertia=None, seed=15485863,
+                           skin=None, box=None, thermo_every=None, workdir=None,
+                           timeout=None) -> dict:
+    """One rigid clump of spheres (a dimer, or any template) dropped on a floor, with
+    LIGGGHTS' multisphere method; the body's state at the end.
+
+    The clump is a ``fix particletemplate/multisphere`` of the member spheres at
+    ``offsets`` (n x 3) [m] with ``radii`` (n) [m] (a dimer: two equal spheres at
+    +-half along x), ``density`` [kg/m^3]; ``fix particledistribution/discrete`` holds
+    it alone, and ``fix insert/pack`` inserts exactly one body (``particles_in_region 1``,
+    ``insert_every once``) with its centre of mass at ``position`` (the region is a block
+    a few 1e-8 of the clump's size wide: LIGGGHTS draws the insertion point at random in
+    it; ``volume_limit`` is lowered so that it accepts so small a region), turned by
+    ``orientation`` (unit quaternion, **x y z w** as demwarp's; written to LIGGGHTS as
+    ``orientation constant w x y z``: it rotates the template's own frame, the frame of
+    ``offsets``, into the world), moving at ``velocity`` and ``angular_velocity`` [rad/s,
+    world frame].  ``fix multisphere`` integrates it (no nve/sphere); the floor is a
+    primitive ``wall/gran ... zplane floor_z`` of the particles' material (type 1),
+    ``hertz tangential history rolling_friction cdt`` with ``coefficientFriction`` mu_s and
+    ``coefficientRollingFriction`` mu_r (default 0: frictionless), no cohesion; gravity
+    9.81 along -z (``fix gravity``; fix multisphere applies it to the body's mass once).
+
+    Mass properties: by default LIGGGHTS computes the union's volume (mass = density x
+    volume), centre of mass and inertia tensor by Monte Carlo with ``ntry`` points in
+    the members' bounding box (its noise: about 1e-3 / sqrt(ntry / 1e6) relative, and a
+    centre of mass off the exact one by about 3e-4 / sqrt(ntry / 1e6) of the clump's
+    length; 1e7 points take about 1.5 s, 1e8 about 10 s), and moves the members so that
+    its own centre of mass is the origin.  Given ``mass`` [kg] and ``inertia`` (the
+    principal moments [kg m^2] along the axes of the ``offsets`` frame, which must then
+    be principal axes about the origin, the centre of mass) they are imposed instead
+    (``mass ... inertia_tensor Ixx 0 0 Iyy 0 Izz use_density``: the members stay where
+    ``offsets`` puts them, no Monte Carlo for them).
+
+    Timing: the body is inserted in step 1, after that step's position update; its
+    position then moves first in step 2, with the velocity given plus one step of
+    acceleration (LIGGGHTS' velocity Verlet started from a half-step velocity).  The run
+    lasts 1 + round(duration / dt) steps, so that its end lies ``duration`` after the
+    insertion.
+
+    Contact facts (LIGGGHTS 3.8 source, ``fix_wall_gran_base.h`` and
+    ``particleToInsert_multisphere.cpp``): a member's wall contact uses m* = the
+    member atom's ``rmass``, which multisphere insertion sets to the *body's* mass
+    (``fix_rigid_`` there looks for a fix of style "rigid" only, and finds none), and
+    R* = the member's radius; a body's members never interact with each other (fix
+    multisphere excludes them from the neighbour list).
+
+    Returns a dict: ``position``, ``velocity``, ``angular_velocity`` (3 each: the body's
+    ``xcm``, ``vcm``, ``omega`` from ``compute multisphere/single``), ``quaternion``
+    (x y z w, the body's principal frame in the world, as LIGGGHTS keeps it), ``mass``,
+    ``inertia`` (the principal moments LIGGGHTS integrates with, in the order of its
+    principal axes), ``members`` (:func:`_read_final_dump`'s dict of the member atoms at
+    the end: positions, velocities, angular_velocities, radii) and, from the members
+    alone, ``member_centre`` (mean of their positions: the centre of a symmetric dimer)
+    and ``member_spin`` (the angular velocity normal to the line of a dimer's two
+    members, (dx x dv) / |dx|^2), ``history`` (thermo every ``thermo_every`` steps,
+    default 1/60 of the run: ``t`` (from the insertion), ``z``, ``vz``, ``wy`` of the
+    body), ``template_log`` (LIGGGHTS' own report of the template's properties),
+    ``steps``, ``loop_time``, ``wall_time``, ``deck``, ``stdout``.
+    """
+    off = np.asarray(offsets, dtype=np.float64).reshape(-1, 3)
+    rad = np.asarray(radii, dtype=np.float64).reshape(-1)
+    if len(rad) < 1 or len(rad) != len(off):
+        raise ValueError(f"need n >= 1 offsets and as many radii, got {len(off)} and {len(rad)}")
+    if np.any(rad <= 0) or not np.all(np.isfinite(off)) or density <= 0:
+        raise ValueError("radii and density must be > 0 and offsets finite")
+    if dt <= 0 or duration < 0:
+        raise ValueError("dt > 0 and duration >= 0 are required")
+    if (mass is None) != (inertia is None):
+        raise ValueError("give both mass and inertia, or neither")
+    q = np.asarray(orientation, dtype=np.float64).reshape(4)
+    nq = float(np.linalg.norm(q))
+    if not nq > 0:
+        raise ValueError("orientation must be a non-zero quaternion (x, y, z, w)")
+    q = q / nq
+    x0 = np.asarray(position, dtype=np.float64).reshape(3)
+    v0 = np.asarray(velocity, dtype=np.float64).reshape(3)
+    w0 = np.asarray(angular_velocity, dtype=np.float64).reshape(3)
+    size = float(np.max(np.linalg.norm(off, axis=1) + rad))     # bounding radius about 0
+    if np.min(x0[2] + _quat_rotate_xyzw(q, off)[:, 2] - rad) <= floor_z:
+        raise ValueError("the clump starts touching or below the floor")
+    steps = 1 + int(round(duration / dt))
+    skin = 0.25 * float(rad.min()) if skin is None else float(skin)
+    if box is None:
+        lo = np.array([x0[0] - 20 * size, x0[1] - 20 * size, min(floor_z, x0[2]) - 2 * size])
+        hi = np.array([x0[0] + 20 * size, x0[1] + 20 * size, x0[2] + 20 * size])
+        b = np.array([lo[0], hi[0], lo[1], hi[1], lo[2], hi[2]])
+    else:
+        b = _parse_box(box)
+    eps = 1e-8 * size
+    every = max(1, steps // 60) if thermo_every is None else max(1, int(thermo_every))
+    spheres = " ".join(f"{_f(o[0])} {_f(o[1])} {_f(o[2])} {_f(r)}" for o, r in zip(off, rad))
+    props = ""
+    if mass is not None:
+        i3 = np.asarray(inertia, dtype=np.float64).reshape(3)
+        if mass <= 0 or np.any(i3 <= 0):
+            raise ValueError("mass and inertia must be > 0")
+        props = (f" mass {_f(mass)} inertia_tensor {_f(i3[0])} 0.0 0.0 {_f(i3[1])} 0.0 "
+                 f"{_f(i3[2])} use_density")
+    lq = (q[3], q[0], q[1], q[2])                               # LIGGGHTS: w x y z
+    reg = " ".join(f"{_f(c - eps)} {_f(c + eps)}" for c in x0)
+    cols = []
+    computes = []
+    for cid, prop, n in _MS_PROPS:
+        computes.append(f"compute {cid} all multisphere/single id 1 property {prop}")
+        cols += [f"c_{cid}"] if n == 1 else [f"c_{cid}[{k + 1}]" for k in range(n)]
+    lines = [
+        _HEADER.rstrip("\n"),
+        f"region domain block {' '.join(_f(v) for v in b)} units box",
+        "create_box 1 domain",
+        f"neighbor {_f(skin)} bin",
+        "neigh_modify delay 0",
+        _material_block(youngs, poisson, restitution, mu_s, mu_r, 0.0),
+        _PAIR,
+        f"timestep {_f(dt)}",
+        f"fix floor all {_WALL_MODEL.format(t=1)} zplane {_f(floor_z)}",
+    ]
+    if gravity:
+        lines.append("fix gravi all gravity 9.81 vector 0 0 -1")
+    lines += [
+        f"fix pts all particletemplate/multisphere {int(seed)} atom_type 1 density constant "
+        f"{_f(density)} nspheres {len(rad)} ntry {int(ntry)} spheres {spheres} type 1{props}",
+        "fix pdd all particledistribution/discrete 32452843 1 pts 1.0",
+        f"region ins block {reg} units box volume_limit {_f(0.1 * (2 * eps) ** 3)}",
+        "fix ins all insert/pack seed 49979687 distributiontemplate pdd "
+        f"vel constant {_f(v0[0])} {_f(v0[1])} {_f(v0[2])} "
+        f"omega constant {_f(w0[0])} {_f(w0[1])} {_f(w0[2])} "
+        f"orientation constant {' '.join(_f(v) for v in lq)} "
+        "insert_every once overlapcheck yes all_in no region ins particles_in_region 1",
+        "fix ms all multisphere",
+        *computes,
+        "thermo_style custom step atoms " + " ".join(cols),
+        f"thermo {every}",
+        "thermo_modify lost ignore norm no format float %.17g",
+        f"run {steps}",
+        _FINAL_DUMP,
+        "",
+    ]
+    deck = "\n".join(lines)
+    with _Workdir(workdir) as wd:
+        info = _run_deck(wd, deck, timeout)
+        members = _read_final_dump(os.path.join(wd, "final.dump"), len(rad))
+        with open(os.path.join(wd, "log.lammps"), errors="replace") as fh:
+            log = fh.read()
+    th = info["thermo"]
+    names = [c if c in th else c[2:] for c in cols]              # 3.8 drops the c_ prefix
+    if "Step" not in th or not all(c in th for c in names):
+        raise LiggghtsError("no multisphere body record in the LIGGGHTS thermo output")
+    if int(th["Atoms"][-1]) != len(rad):
+        raise LiggghtsError(f"{int(th['Atoms'][-1])} atoms at the end, expected {len(rad)} "
+                            f"(the body was not inserted, or was lost)")
+    last = {c: float(th[c][-1]) for c in names}
+    pre = "" if "x[1]" in last else "c_"
+    vec = lambda cid, n: np.array([last[pre + cid] if n == 1 else last[f"{pre}{cid}[{k + 1}]"]
+                                   for k in range(n)])
+    qw = vec("q", 4)
+    out: dict[str, Any] = {
+        "position": vec("x", 3), "velocity": vec("v", 3), "angular_velocity": vec("w", 3),
+        "quaternion": np.array([qw[1], qw[2], qw[3], qw[0]]),
+        "mass": float(vec("m", 1)[0]), "inertia": vec("I", 3), "members": members,
+        "member_centre": members["positions"].mean(axis=0),
+    }
+    if len(rad) == 2:
+        dx = members["positions"][0] - members["positions"][1]
+        dv = members["velocities"][0] - members["velocities"][1]
+        out["member_spin"] = np.cross(dx, dv) / float(np.dot(dx, dx))
+    live = th["Atoms"] > 0
+    out["history"] = {"t": (th["Step"][live] - 1) * float(dt), "z": th[pre + "x[3]"][live],
+                      "vz": th[pre + "v[3]"][live], "wy": th[pre + "w[2]"][live]}
+    k = log.find("Finished calculating properties of template")
+    out["template_log"] = log[k:log.find("Setting up run", k)].strip() if k >= 0 else ""
+    loops = info["loops"]
+    out.update({"steps": steps, "loop_time": float(loops[-1][0]) if loops else math.nan,
+                "wall_time": info["wall_time"], "deck": deck, "stdout": info["stdout"]})
+    return out
+
+
+def _quat_rotate_xyzw(q, v):
+    """Vectors ``v`` (n x 3) rotated by the unit quaternion ``q`` (x, y, z, w)."""
+    u, w = np.asarray(q[:3], dtype=np.float64), float(q[3])
+    v = np.asarray(v, dtype=np.float64).reshape(-1, 3)
+    t = 2.0 * np.cross(u, v)
+    return v + w * t + np.cross(u, t)
