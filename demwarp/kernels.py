@@ -137,6 +137,32 @@ def _build(S):
         return q
 
     # ------------------------------------------------------------------ integrator
+    @wp.func
+    def outside(p: V, lo: V, hi: V):
+        """Whether p lies outside the box lo..hi (a world's sink)."""
+        return (p[0] < lo[0] or p[1] < lo[1] or p[2] < lo[2]
+                or p[0] > hi[0] or p[1] > hi[1] or p[2] > hi[2])
+
+    @wp.func
+    def flag_runaway(i: int, vi: V, wi: V, max_speed: S, step: int,
+                     flags: wp.array(dtype=int)):
+        """Flag particle i (the lowest such index wins) and the step if its velocity or
+        spin is not finite or its speed is above max_speed."""
+        speed = wp.length(vi)
+        if not (wp.isfinite(speed) and wp.isfinite(wp.length(wi))) or speed > max_speed:
+            if flags[FLAG_BAD_PARTICLE] == INT_MAX:
+                flags[FLAG_BAD_STEP] = step
+            wp.atomic_min(flags, FLAG_BAD_PARTICLE, i)
+
+    @wp.func
+    def sink(i: int, step: int, active: wp.array(dtype=int),
+             removed_step: wp.array(dtype=int), v: wp.array(dtype=V), w: wp.array(dtype=V)):
+        """Remove particle i at ``step``: inactive, at rest, its removal step kept."""
+        active[i] = 0
+        removed_step[i] = step
+        v[i] = V()
+        w[i] = V()
+
     @wp.kernel
     def integrate_begin(
         x: wp.array(dtype=V), v: wp.array(dtype=V), w: wp.array(dtype=V),
@@ -175,22 +201,12 @@ def _build(S):
         wi = w[i] + t[i] * (S(0.5) * dt * inv_inertia[i])
         pos_i = x[i]
         wid = world[i]
-        lo = sink_lo[wid]
-        hi = sink_hi[wid]
-        if (pos_i[0] < lo[0] or pos_i[1] < lo[1] or pos_i[2] < lo[2]
-                or pos_i[0] > hi[0] or pos_i[1] > hi[1] or pos_i[2] > hi[2]):
-            active[i] = 0
-            removed_step[i] = step[0]
-            v[i] = V()
-            w[i] = V()
+        if outside(pos_i, sink_lo[wid], sink_hi[wid]):
+            sink(i, step[0], active, removed_step, v, w)
             return
         v[i] = vi
         w[i] = wi
-        speed = wp.length(vi)
-        if not (wp.isfinite(speed) and wp.isfinite(wp.length(wi))) or speed > max_speed:
-            if flags[FLAG_BAD_PARTICLE] == INT_MAX:
-                flags[FLAG_BAD_STEP] = step[0]
-            wp.atomic_min(flags, FLAG_BAD_PARTICLE, i)
+        flag_runaway(i, vi, wi, max_speed, step[0], flags)
         if wp.length(pos_i - x_ref[i]) > half_skin:
             rebuild[0] = 1
 
@@ -297,18 +313,12 @@ def _build(S):
         vb = body_v[b] + fb * (S(0.5) * dt / m)
         lb = body_l[b] + tb * (S(0.5) * dt)
         wid = body_world[b]
-        lo = sink_lo[wid]
-        hi = sink_hi[wid]
-        if (xb[0] < lo[0] or xb[1] < lo[1] or xb[2] < lo[2]
-                or xb[0] > hi[0] or xb[1] > hi[1] or xb[2] > hi[2]):
+        if outside(xb, sink_lo[wid], sink_hi[wid]):
             body_active[b] = 0
             body_v[b] = V()
             body_l[b] = V()
             for k in range(first, last):
-                active[k] = 0
-                removed_step[k] = step[0]
-                v[k] = V()
-                w[k] = V()
+                sink(k, step[0], active, removed_step, v, w)
             return
         body_v[b] = vb
         body_l[b] = lb
@@ -318,11 +328,7 @@ def _build(S):
             vk = vb + wp.cross(omega, arm)
             v[k] = vk
             w[k] = omega
-            speed = wp.length(vk)
-            if not (wp.isfinite(speed) and wp.isfinite(wp.length(omega))) or speed > max_speed:
-                if flags[FLAG_BAD_PARTICLE] == INT_MAX:
-                    flags[FLAG_BAD_STEP] = step[0]
-                wp.atomic_min(flags, FLAG_BAD_PARTICLE, k)
+            flag_runaway(k, vk, omega, max_speed, step[0], flags)
             if wp.length(x[k] - x_ref[k]) > half_skin:
                 rebuild[0] = 1
 
