@@ -203,41 +203,6 @@ def test_anova_command_json(tmp_path, capsys):
     assert "NAME=LOW,HIGH" in capsys.readouterr().err
 
 
-# Adilet 2021 Table 5: model MS and F, residual MS, lack of fit F and p, R^2, adjusted
-# and predicted R^2 of each response
-ADILET_TABLE5 = {
-    "DM": dict(model_ms=20993, model_F=99.1, res_ms=211.85, lof_F=5.3, lof_p=0.0455,
-               r2=0.9889, adj=0.9789, pred=0.9198),
-    "DT": dict(model_ms=40.32, model_F=5.61, res_ms=7.19, lof_F=75.05, lof_p=0.0001,
-               r2=0.8346, adj=0.6858, pred=-0.3387),
-    "AOR": dict(model_ms=44.02, model_F=42.89, res_ms=1.03, lof_F=12.8, lof_p=0.0071,
-                r2=0.9747, adj=0.952, pred=0.8109),
-    "H": dict(model_ms=62.38, model_F=33.83, res_ms=1.84, lof_F=26.8, lof_p=0.0013,
-              r2=0.9682, adj=0.9396, pred=0.7511),
-}
-
-
-def test_central_composite_reproduces_adilet_table5():
-    path = HERE / "examples" / "response-surface" / "adilet2021-ccd.csv"
-    coded, names, low, high, resp = rs.read_run_table(
-        path, {"A": (0.2, 0.4), "B": (0.1, 0.2), "C": (0.3, 0.5)})
-    assert np.abs(coded).max() == pytest.approx(2.0)          # alpha 2, 6 centre points
-    for name, t in ADILET_TABLE5.items():
-        f = rs.fit_response(coded, resp[name], names, response=name)
-        a, s = f.anova, f.stats
-        assert a["Model"]["ms"] == pytest.approx(t["model_ms"], rel=0.003), name
-        assert a["Residual"]["ms"] == pytest.approx(t["res_ms"], rel=0.01, abs=0.006), name
-        assert a["Lack of Fit"]["F"] == pytest.approx(t["lof_F"], rel=0.01), name
-        assert a["Lack of Fit"]["p"] == pytest.approx(t["lof_p"], abs=0.0002), name
-        assert a["Lack of Fit"]["df"] == 5 and a["Pure Error"]["df"] == 5
-        assert s["r2"] == pytest.approx(t["r2"], abs=0.0002), name
-        assert s["adj_r2"] == pytest.approx(t["adj"], abs=0.0002), name
-        assert s["pred_r2"] == pytest.approx(t["pred"], abs=0.0004), name
-        # the model F agrees to 0.2 %: 42.97 against the paper's 42.89 for AOR and 33.78
-        # against 33.83 for H, from the responses printed to 0.01
-        assert a["Model"]["F"] == pytest.approx(t["model_F"], rel=0.002), name
-
-
 ADILET_CCD = HERE / "examples" / "response-surface" / "adilet2021-sandglass-ccd.csv"
 # Adilet 2021 Table 5: (model mean square, F) of each response, and each source's mean
 # square; the table's garbled adequate precision of the AOR ("21,175") is left out
@@ -255,6 +220,9 @@ ADILET_TABLE5 = {
           "A^2": 27.57, "Residual": 1.84, "Lack of Fit": 3.56, "Pure Error": 0.13,
           "stats": (0.9682, 0.9396, 0.7511, 22.59, 4.42)},
 }
+# ... and the lack of fit's F and p (5 and 5 degrees of freedom)
+ADILET_LACK_OF_FIT = {"DM": (5.3, 0.0455), "DT": (75.05, 0.0001), "AOR": (12.8, 0.0071),
+                      "H": (26.8, 0.0013)}
 
 
 def test_central_composite_reproduces_adilet_table5():
@@ -274,6 +242,11 @@ def test_central_composite_reproduces_adilet_table5():
             if src not in ("Model", "stats"):
                 assert f.anova[src]["ms"] == pytest.approx(value, rel=0.005, abs=0.006), \
                     (response, src)
+        lof_f, lof_p = ADILET_LACK_OF_FIT[response]
+        lof = f.anova["Lack of Fit"]
+        assert lof["df"] == 5 and f.anova["Pure Error"]["df"] == 5
+        assert lof["F"] == pytest.approx(lof_f, rel=0.01) and \
+            lof["p"] == pytest.approx(lof_p, abs=0.0002), response
         r2, adj, pred, adeq, cv = table["stats"]
         s = f.stats
         assert s["r2"] == pytest.approx(r2, abs=6e-4) and s["adj_r2"] == pytest.approx(adj,
