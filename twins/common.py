@@ -21,6 +21,9 @@
   random loose start on a jittered lattice inside a vertical tube (the "rain" of the
   reference twins' insertion), then settling under gravity until the kinetic energy per
   particle is below a threshold, with a time limit (a timeout is reported, not hidden).
+* **Shape** (:func:`particle_shape`, :func:`shape_arguments`): spheres, or at
+  ``aspect_ratio`` above 1 rigid clumps (:mod:`demwarp.clumps`) of the spheres' volume,
+  randomly oriented; fills are spaced for the clumps' extent.
 * **Command line** (:func:`add_common_arguments`, :func:`parameters_from_args`,
   :func:`emit`): ``--preset``, a flag for every catalogue parameter (``--restitution``
   or ``--cor``, ``--mu-s``, ``--mu-r``, ``--ced``, ``--rolling-damping`` ...),
