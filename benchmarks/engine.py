@@ -56,7 +56,7 @@ def settle_tube_bed(n: int, device: str, seed: int = 0, settle_s: float = 0.15,
     b = ModelBuilder()
     b.add_world(x, d / 2, material=MATERIAL, law=LAW, walls=tube_walls(tube_radius, top),
                 box=([-span, -span, -0.01], [span, span, top]), shape=shape,
-                orientations=None if k == 1 else shape.random_orientations(len(d), rng))
+                orientations=None if k == 1 else clumps.random_quaternions(len(d), rng))
     sim = Simulation(b.finalize(), dt=DT, skin=SKIN, device=device)
     sim.run(settle_s)
     return sim

@@ -74,7 +74,7 @@ class Clump:
             raise ValueError("clump offsets must be finite and radii > 0")
         _check_connected(x, r)
         if len(r) == 1:
-            return cls(np.zeros((1, 3)), np.array([0.5]), np.full(3, 0.1), 1.0, "sphere")
+            return SPHERE
         volume, centre, tensor = union_properties(x, r, voxels)
         moments, axes = np.linalg.eigh(tensor)
         if np.linalg.det(axes) < 0:        # a right-handed principal frame
@@ -110,10 +110,6 @@ class Clump:
     def scaled(self, diameter: float) -> tuple[np.ndarray, np.ndarray]:
         """Member offsets and radii [m] of a clump of volume-equivalent ``diameter``."""
         return self.offsets * diameter, self.radii * diameter
-
-    def random_orientations(self, n: int, rng: np.random.Generator) -> np.ndarray:
-        """``n`` orientations uniform over the rotations (x, y, z, w)."""
-        return random_quaternions(n, rng)
 
 
 SPHERE = Clump(np.zeros((1, 3)), np.array([0.5]), np.full(3, 0.1), 1.0, "sphere")

@@ -447,7 +447,7 @@ def _build(S):
 
     return SimpleNamespace(
         scalar=S, vec=V, quat=Q, Wall=Wall, wall_origin=wall_origin,
-        clump_begin=clump_begin, clump_end=clump_end, free_rotation=free_rotation,
+        clump_begin=clump_begin, clump_end=clump_end,
         wall_closest_point=wall_closest_point, integrate_begin=integrate_begin,
         integrate_end=integrate_end, pack_positions=pack_positions,
         build_neighbor_list=build_neighbor_list, bin_particles=bin_particles,

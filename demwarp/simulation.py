@@ -708,10 +708,8 @@ class Simulation:
                        masses=m.mass.copy(), active=self.active())
             return out if world is None else {k: v[m.particle_slice(world)] for k, v in out.items()}
         st = self.state
-        q = st.body_q.numpy().astype(float)
-        lw = st.body_l.numpy().astype(float)
-        r = clumps.rotation_matrices(q)
-        spins = np.einsum("nij,nj->ni", r, np.einsum("nji,nj->ni", r, lw) / m.body_inertia)
+        q, r, momentum = self._body_momenta()
+        spins = np.einsum("nij,nj->ni", r, momentum / m.body_inertia)
         out = dict(positions=st.body_x.numpy().astype(float), radii=m.body_radius.copy(),
                    orientations=q, velocities=st.body_v.numpy().astype(float), spins=spins,
                    masses=m.body_mass.copy(), active=st.body_active.numpy().astype(bool))
@@ -719,6 +717,12 @@ class Simulation:
             return out
         sl = m.particle_slice(world)
         return {k: v[sl] for k, v in out.items()}
+
+    def _body_momenta(self):
+        """The bodies' orientations, rotation matrices and body-frame angular momenta."""
+        q = self.state.body_q.numpy().astype(float)
+        r = clumps.rotation_matrices(q)
+        return q, r, np.einsum("nji,nj->ni", r, self.state.body_l.numpy().astype(float))
 
     def particle_counts(self) -> np.ndarray:
         """Active particles (spheres, or clumps: bodies) of each world."""
@@ -732,19 +736,18 @@ class Simulation:
     def kinetic_energy(self) -> np.ndarray:
         """Translational + rotational kinetic energy of each world's active particles [J]
         (of clumps: of their bodies, 1/2 M v^2 + 1/2 w . L)."""
-        if self.model.clumped:
-            b = self.bodies()
-            spin = self.state.body_l.numpy().astype(float)
-            e = 0.5 * b["masses"] * (b["velocities"]**2).sum(1) \
-                + 0.5 * (b["spins"] * spin).sum(1)
-            e = np.where(b["active"], e, 0.0)
-            return np.bincount(self.model.body_world, e, minlength=self.model.n_worlds)
-        m = self.model.mass
+        m = self.model
+        if m.clumped:
+            _, _, momentum = self._body_momenta()
+            v = self.state.body_v.numpy().astype(float)
+            e = 0.5 * m.body_mass * (v**2).sum(1) + 0.5 * (momentum**2 / m.body_inertia).sum(1)
+            e = np.where(self.state.body_active.numpy() != 0, e, 0.0)
+            return np.bincount(m.body_world, e, minlength=m.n_worlds)
         v = self.state.v.numpy().astype(float)
         w = self.state.w.numpy().astype(float)
-        e = 0.5 * m * (v**2).sum(1) + 0.5 * 0.4 * m * self.model.radius**2 * (w**2).sum(1)
+        e = 0.5 * m.mass * (v**2).sum(1) + 0.5 * 0.4 * m.mass * m.radius**2 * (w**2).sum(1)
         e = np.where(self.active(), e, 0.0)
-        return np.array([e[self.model.world_slice(k)].sum() for k in range(self.model.n_worlds)])
+        return np.array([e[m.world_slice(k)].sum() for k in range(m.n_worlds)])
 
     def removed(self, world: int) -> tuple[np.ndarray, np.ndarray]:
         """Times [s] and masses [kg] of the particles the sink removed from ``world``,

@@ -205,7 +205,7 @@ def clump_bed(shape, n, seed, law=None, duration=0.35, worlds=1):
         x = lattice_fill(n, d * shape.extent, radius=radius, z0=0.0, rng=rng)
         b.add_world(x, d / 2, material=MAT, law=law or ContactLaw(0.5, 0.5, 0.0, 0.0),
                     box=([-0.02, -0.02, -0.01], [0.02, 0.02, 0.2]), shape=shape,
-                    orientations=shape.random_orientations(n, rng),
+                    orientations=clumps.random_quaternions(n, rng),
                     walls=[Wall.plane([0, 0, 0], [0, 0, 1]),
                            Wall.cylinder([0, 0, 0], [0, 0, 1], radius, 0.2)])
     sim = Simulation(b.finalize())

@@ -214,7 +214,7 @@ def shape_arguments(params: dict, n: int, rng: np.random.Generator) -> dict:
     shape = particle_shape(params)
     if shape.is_sphere:
         return {"shape": shape}
-    return {"shape": shape, "orientations": shape.random_orientations(n, rng)}
+    return {"shape": shape, "orientations": clumps.random_quaternions(n, rng)}
 
 
 def wall_law(params: dict) -> ContactLaw:
