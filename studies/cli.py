@@ -10,7 +10,7 @@
                                 [--batch-size B]
     demwarp study anova TABLE.csv [--factor NAME=LOW,HIGH ...] [--response NAME ...]
                         [--model linear|2fi|quadratic] [--reduce ALPHA] [--json] [--out DIR]
-    demwarp study optimise DIR --target MEASURE=VALUE[:WEIGHT] ... [--confirm N]
+    demwarp study optimise DIR|TABLE.csv --target MEASURE=VALUE[:WEIGHT] ... [--factor NAME=LOW,HIGH ...] [--confirm N]
     demwarp study analyze DIR
     demwarp study report DIR
     demwarp calibrate MEASURED [--twin T] [--preset P] [--free ...] [--out DIR] [--json]
@@ -305,7 +305,10 @@ def _fitted_responses(source, factors, responses, model, reduce):
 
 
 def _study_optimise(args) -> int:
-    """``demwarp study optimise DIR --target MEASURE=VALUE[:WEIGHT] ... [--confirm N]``."""
+    """``demwarp study optimise DIR|TABLE.csv --target MEASURE=VALUE[:WEIGHT] ...
+    [--factor NAME=LOW,HIGH ...] [--confirm N]``."""
+    from pathlib import Path
+
     import numpy as np
 
     from . import response_surface as rs
@@ -327,15 +330,15 @@ def _study_optimise(args) -> int:
         raise ValueError("give at least one --target MEASURE=VALUE")
     if args.confirm is not None and args.confirm < 1:
         raise ValueError(f"--confirm must be >= 1, got {args.confirm}")
-    fits = {f.response: f for f in _fitted_responses(args.dir, {}, list(targets), args.model,
-                                                     args.reduce)}
+    if args.confirm and not Path(args.dir).is_dir():
+        raise ValueError(f"--confirm needs a study folder, not the run table {args.dir}")
+    fits = {f.response: f for f in _fitted_responses(args.dir, _factor_codings(args.factor),
+                                                     list(targets), args.model, args.reduce)}
     solutions = rs.optimise(fits, targets, weights, n_solutions=args.solutions)
     result = {"targets": targets, "weights": weights,
               "solutions": [{k: (v.tolist() if hasattr(v, "tolist") else v)
                              for k, v in s.items()} for s in solutions]}
     if args.confirm:
-        from pathlib import Path
-
         from twins import get_twin
 
         spec = StudySpec.from_toml(Path(args.dir) / "study.toml")
@@ -376,11 +379,10 @@ def _study_optimise(args) -> int:
     return 0
 
 
-def _study_anova(args) -> int:
-    from . import response_surface as rs
-
+def _factor_codings(items) -> dict:
+    """``--factor NAME=LOW,HIGH`` items as name -> (low, high)."""
     factors = {}
-    for item in args.factor:
+    for item in items:
         name, sep, values = item.partition("=")
         parts = values.split(",")
         if not sep or len(parts) != 2:
@@ -389,6 +391,13 @@ def _study_anova(args) -> int:
             factors[name.strip()] = (float(parts[0]), float(parts[1]))
         except ValueError:
             raise ValueError(f"--factor {item!r}: LOW and HIGH must be numbers") from None
+    return factors
+
+
+def _study_anova(args) -> int:
+    from . import response_surface as rs
+
+    factors = _factor_codings(args.factor)
     if args.reduce is not None and not 0 < args.reduce < 1:
         raise ValueError(f"--reduce must lie in (0, 1), got {args.reduce}")
     if _is_screen(args.source):
@@ -545,8 +554,11 @@ def _study(argv) -> int:
     pa_.add_argument("--name", default=None, help="the new study's name (default NAME-path)")
     pa_.add_argument("--out", required=True, help="the study file to write")
     op = sub.add_parser("optimise", help="factor settings nearest to target values on the "
-                                         "fitted response surfaces of a study folder")
-    op.add_argument("dir")
+                                         "fitted response surfaces of a study folder or "
+                                         "a CSV run table")
+    op.add_argument("dir", metavar="DIR|TABLE.csv")
+    op.add_argument("--factor", action="append", default=[], metavar="NAME=LOW,HIGH",
+                    help="for a CSV run table, as for anova")
     op.add_argument("--target", action="append", default=[], metavar="MEASURE=VALUE[:WEIGHT]")
     op.add_argument("--model", default="quadratic", choices=["linear", "2fi", "quadratic"])
     op.add_argument("--reduce", type=float, default=None, metavar="ALPHA")

@@ -201,6 +201,16 @@ def test_anova_command_json(tmp_path, capsys):
     assert (tmp_path / "o" / "anova.nc").exists() and (tmp_path / "o" / "report.md").exists()
     assert main(["study", "anova", str(XIE_BBD), "--factor", "E=0"]) == 2
     assert "NAME=LOW,HIGH" in capsys.readouterr().err
+    # optimise reads the same run table with the same coding
+    codings = [f"--factor={n}={lo},{hi}" for n, (lo, hi) in XIE_FACTORS.items()]
+    assert main(["study", "optimise", str(XIE_BBD), "--target", "angle_of_repose_deg=32.05",
+                 "--json", *codings]) == 0
+    best = json.loads(capsys.readouterr().out)["solutions"][0]
+    assert best["relative_error_percent"]["angle_of_repose_deg"] < 0.01
+    assert 0 <= best["actual"]["E"] <= 0.1 and 0.2 <= best["actual"]["D"] <= 0.52
+    assert main(["study", "optimise", str(XIE_BBD), "--target", "angle_of_repose_deg=32.05",
+                 "--confirm", "2", *codings]) == 2
+    assert "--confirm needs a study folder" in capsys.readouterr().err
 
 
 ADILET_CCD = HERE / "examples" / "response-surface" / "adilet2021-sandglass-ccd.csv"

@@ -1,5 +1,5 @@
 """The Adilet 2021 sandglass twin: its measures on known signals and shapes, the seed's
-fill, and its records at ``tiny``."""
+fill, and at ``tiny`` its records and the signs of the seed's CCD that ``tiny`` resolves."""
 
 import math
 
@@ -48,20 +48,57 @@ def test_the_seeds_fill():
     assert paper.youngs == pytest.approx(2 * 1.24e7 * 1.25)
 
 
+LEVELS = {"base": {"mu_s": 0.15, "mu_r": 0.05}, "mu_s": {"mu_s": 0.6, "mu_r": 0.05},
+          "mu_r": {"mu_s": 0.15, "mu_r": 0.3}}
+"""The seed's two friction factors, each raised on its own from a low base (e 0.5); wider
+than the seed's CCD (A 0.1-0.5, B 0.05-0.25), so that their effects at ``tiny`` stand
+above the seed-to-seed spread."""
+SEEDS = (0, 1, 2, 3)
+
+
 @pytest.fixture(scope="module")
-def corners():
-    """Two corners of the seed's CCD: mu_s (A) and mu_r (B) both low, both high (e 0.4).
-    Their differences are not asserted: at ``tiny`` the upper vessel's dead zone is only
-    about 3 diameters wide and the pile 2 high, so the seed-to-seed spread (measured
-    with 3 seeds at the 4 corners: DM 0.5 g, AoR 2-4 deg, H 0.5 mm) hides the CCD's
-    effects; they are shown at ``small`` on a GPU (README)."""
-    sets = [{"mu_s": 0.2, "mu_r": 0.05, "restitution": 0.4},
-            {"mu_s": 0.6, "mu_r": 0.25, "restitution": 0.4}]
-    return sets, sandglass.TWIN.run_batch(sets, preset="tiny", seeds=[0, 0])
+def levels():
+    """Each level with fill seeds 0-3 at ``tiny``: the measures' means per level, and
+    the records."""
+    sets = [dict(LEVELS[k], restitution=0.5) for k in LEVELS for _ in SEEDS]
+    recs = sandglass.TWIN.run_batch(sets, preset="tiny", seeds=list(SEEDS) * len(LEVELS))
+    means = {}
+    for i, k in enumerate(LEVELS):
+        mine = recs[i * len(SEEDS):(i + 1) * len(SEEDS)]
+        means[k] = {m: float(np.mean([r[m] for r in mine]))
+                    for m in ("discharge_mass_g", "discharge_time_s", "angle_of_repose_deg",
+                              "pile_height_mm")}
+    return sets, recs, means
 
 
-def test_records(corners):
-    sets, recs = corners
+def test_the_seeds_signs_that_tiny_resolves(levels):
+    """Measured (2026-12-16), means of seeds 0-3, base / mu_s 0.6 / mu_r 0.3: DM 22.61 /
+    22.57 / 20.81 g, DT 1.17 / 1.15 / 0.84 s, AoR 17.6 / 21.2 / 18.9 deg, H 5.95 / 7.05 /
+    6.86 mm; the seed-to-seed sd is about 0.5 g, 0.1 s, 2 deg and 0.6 mm. As in the seed's
+    CCD: H rises with mu_s and with mu_r, the pile's AoR with mu_s, and DM falls with mu_r
+    (more stays in the upper vessel's dead zone)."""
+    m = levels[2]
+    assert m["mu_s"]["pile_height_mm"] > m["base"]["pile_height_mm"] + 0.5
+    assert m["mu_r"]["pile_height_mm"] > m["base"]["pile_height_mm"] + 0.4
+    assert m["mu_s"]["angle_of_repose_deg"] > m["base"]["angle_of_repose_deg"] + 1.5
+    assert m["mu_r"]["discharge_mass_g"] < m["base"]["discharge_mass_g"] - 1.0
+
+
+@pytest.mark.xfail(strict=True, reason="at tiny the dead zone is 3 diameters wide: DM does "
+                   "not follow mu_s, and DT falls with mu_r (less is discharged), where the "
+                   "seed's DM falls and DT rises with both")
+def test_the_seeds_signs_that_tiny_does_not_resolve(levels):
+    """DM falls with mu_s, DT rises with mu_s and with mu_r (the seed's Table 5). At
+    `small` on a GPU, DM falls with mu_s (p < 1e-5) and DT rises with it (p 0.03)
+    (examples/response-surface/README.md)."""
+    m = levels[2]
+    assert m["mu_s"]["discharge_mass_g"] < m["base"]["discharge_mass_g"] - 0.3
+    assert m["mu_s"]["discharge_time_s"] > m["base"]["discharge_time_s"]
+    assert m["mu_r"]["discharge_time_s"] > m["base"]["discharge_time_s"]
+
+
+def test_records(levels):
+    sets, recs, _ = levels
     assert TWINS["sandglass"] is sandglass.TWIN
     for rec in recs:
         assert rec["status"] == "ok", rec["reason"]
@@ -75,10 +112,10 @@ def test_records(corners):
     assert flat["angle_of_repose_views_deg"][2] == "view"
 
 
-def test_out_writes_the_figure_and_vtk(corners, tmp_path):
+def test_out_writes_the_figure_and_vtk(levels, tmp_path):
     from demwarp import io
 
-    rec = corners[1][0]
+    rec = levels[1][0]
     paths = sandglass.write_outputs(rec, tmp_path)
     assert [p.name for p in paths] == ["sandglass.png", "sandglass.vtu", "sandglass_walls.vtu"]
     assert len(io.read_snapshot(paths[1])["radius"]) == len(rec["final"]["radii"])

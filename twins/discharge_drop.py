@@ -24,14 +24,20 @@ CCD (Table 8) varies the particle-material mu_s 0.15-0.35 (``wall_mu_s``), mu_r
 particle-particle values of the sandglass (mu_s 0.30, mu_r 0.05, e 0.58).
 
 The seed's Fig. 8 has no dimensions in its text.  This twin's (preset fields): a drum of
-radius 50 mm whose axis is 0.45 m above the floor; the container's walls stand on the
-drum 15 mm either side of its axis, where its surface slopes at 17 deg, less than an
-angle of repose, so that the material does not run out by gravity but is carried out by
-the drum's friction (the seed's DT falls twelvefold as mu_s rises from 0.15 to 0.35); the
-right wall ends ``hole`` (10 mm) above the drum, which is the hole the plug closes; above
-60 deg hopper walls the container widens to 200 mm; the collision plate, 300 mm long,
-rises from the floor at 30 deg under the drum's discharge side, its centre below the point
-where the drum's surface turns downwards.
+radius 50 mm whose axis is 0.45 m above the floor, its top moving towards +x; the
+container sits on the drum's rising shoulder, upstream of its top: its right wall, which
+holds the hole, stands ``hole_offset`` (15 mm) before the top, where the drum's surface
+rises at 17 deg towards it, and ends ``hole`` (10 mm) above the surface, which is the hole
+the plug closes; its left wall stands ``2 half_width`` (20 mm) further upstream; above 60
+deg hopper walls the container widens to 200 mm.  This is a metering geometry: the hole
+lies uphill of the top, so that a resting drum holds the material (the heap that forms
+beyond the hole stands on the drum's flat top), and only the drum's friction carries it
+out, over the top and down the far side (the seed's DT falls twelvefold as the
+particle-drum mu_s rises from 0.15 to 0.35).  A container over the top, with its hole on
+the downhill side, lets the material run out by gravity over the drum's curved surface
+whatever the drum does.  The collision plate, 300 mm long, rises from the floor at 30 deg
+under the drum's discharge side, its centre below the point where the drum's surface
+turns downwards.
 The drum and the plate are of ``rig_material`` (PLA or acrylic, the seed's Table 1) and
 take the set's particle-wall values (the CCD's factors); the container and the side
 plates are acrylic, and with a PLA rig they keep the seed's particle-acrylic calibration
@@ -76,8 +82,9 @@ class DropPreset(common.Preset):
     """A discharge-drop preset: the particles, the rig [m] and the procedure [s].
 
     ``fill_mass`` [kg]; ``gap``: the side plates' distance; ``drum_radius``,
-    ``drum_height`` (its axis above the floor), ``rpm``; ``half_width``: the container's
-    walls from the drum's axis; ``hole``: the hole's height; ``hopper_half_width``: the
+    ``drum_height`` (its axis above the floor), ``rpm``; ``half_width``: half the
+    container's width at the drum; ``hole_offset``: its right wall (with the hole) before
+    the drum's top, upstream (-x); ``hole``: the hole's height; ``hopper_half_width``: the
     container above its 60 deg hopper walls (``half_width`` for none); ``plate_length``,
     ``plate_angle`` [deg]; ``rig_material``: the drum and plate (``pla`` or ``acrylic``);
     ``settle_s``: the fill's settling (the plug then lifts at 0.5 m/s and the drum
@@ -90,7 +97,8 @@ class DropPreset(common.Preset):
     drum_radius: float = 0.050
     drum_height: float = 0.45
     rpm: float = 10.0
-    half_width: float = 0.015
+    half_width: float = 0.010
+    hole_offset: float = 0.015
     hole: float = 0.010
     hopper_half_width: float = 0.100
     plate_length: float = 0.30
@@ -105,14 +113,18 @@ class DropPreset(common.Preset):
     def count(self) -> int:
         return max(1, int(round(self.fill_mass / (self.density * self.sizes.mean_volume()))))
 
-    def container(self) -> tuple[float, float, float, float, float]:
-        """(a, A, z_left, z_hole, z_hopper): the container's half widths at the drum and
-        above the hopper, the height where its walls meet the drum, the hole's top and
-        the hopper's top."""
+    def container(self) -> tuple[float, float, float, float, float, float]:
+        """(x_centre, a, A, z_left, z_hole, z_hopper): the container's centre line, its
+        half widths at the drum and above the hopper, the height where its left wall
+        meets the drum, the hole's top and the hopper's top."""
         a, A = self.half_width, max(self.hopper_half_width, self.half_width)
-        z_left = self.drum_height + math.sqrt(self.drum_radius**2 - a**2)
-        z_hole = z_left + self.hole
-        return a, A, z_left, z_hole, z_hole + (A - a) * math.tan(HOPPER_SLOPE)
+        x_centre = -(self.hole_offset + a)
+        if x_centre - a <= -self.drum_radius:
+            raise ValueError(f"the container's left wall (x {x_centre - a:g} m) must stand "
+                             f"on the drum (radius {self.drum_radius:g} m)")
+        z_left = self.drum_height + math.sqrt(self.drum_radius**2 - (x_centre - a)**2)
+        z_hole = self.drum_height + math.sqrt(self.drum_radius**2 - self.hole_offset**2) + self.hole
+        return x_centre, a, A, z_left, z_hole, z_hole + (A - a) * math.tan(HOPPER_SLOPE)
 
     def plate(self) -> tuple[np.ndarray, np.ndarray]:
         """The collision plate's centre and normal: it rises from the floor towards the
@@ -133,16 +145,18 @@ PRESETS = {
                         "softer (Y 5e6 Pa), the seed's 50 mm gap, a drum of 35 mm",
                         adilet_distribution(2.0e-3, 4.5e-3), dt=2.0e-5, check_s=0.02,
                         fill_mass=0.200, drum_radius=0.035, drum_height=0.25,
-                        half_width=0.0105, hole=0.009, hopper_half_width=0.050,
+                        half_width=0.008, hole_offset=0.011, hole=0.009,
+                        hopper_half_width=0.050,
                         plate_length=0.18, settle_s=0.8, startup_s=1.0, record_s=3.0,
                         density=1575.0, youngs=5.0e6, poisson=0.25),
     "tiny": DropPreset("tiny", "25 g of the seed's classes 2.5-4.5 mm (about 760 spheres), "
                        "soft (Y 5e6 Pa), between plates 20 mm apart, a drum of 25 mm: for "
                        "tests and a laptop in half a minute", adilet_distribution(2.5e-3, 4.5e-3),
                        dt=3.0e-5, check_s=0.02, fill_mass=0.025, gap=0.020,
-                       drum_radius=0.025, drum_height=0.14, half_width=0.0085, hole=0.008,
+                       drum_radius=0.025, drum_height=0.14, half_width=0.0055,
+                       hole_offset=0.009, hole=0.008,
                        hopper_half_width=0.020, plate_length=0.10, settle_s=0.35,
-                       startup_s=0.45, record_s=1.0, top_points=12, density=1575.0,
+                       startup_s=0.45, record_s=2.0, top_points=12, density=1575.0,
                        youngs=5.0e6, poisson=0.25),
 }
 
@@ -152,12 +166,13 @@ def get_preset(name) -> DropPreset:
 
 
 def rig_walls(p: DropPreset, top: float, open_at: float, d_min: float, d_max: float) -> list:
-    """The rig's walls: the side plates, the drum, the container (with the hole on its
-    right, +x, side, where the drum's top moves), the plug and the collision plate."""
+    """The rig's walls: the side plates, the drum, the container on the drum's rising
+    shoulder (with the hole in its right wall, before the drum's top, which moves
+    towards +x), the plug and the collision plate."""
     rig = get_material(p.rig_material)
     y0 = -0.5 * p.gap
     zc = p.drum_height
-    a, A, z_left, z_hole, z_hopper = p.container()
+    xc, a, A, z_left, z_hole, z_hopper = p.container()
     walls = [Wall.plane([0, y0, 0], [0, 1, 0], material=ACRYLIC, name="front plate"),
              Wall.plane([0, -y0, 0], [0, -1, 0], material=ACRYLIC, name="back plate"),
              Wall.cylinder([0, y0, zc], [0, 1, 0], p.drum_radius, p.gap, material=rig,
@@ -170,22 +185,24 @@ def rig_walls(p: DropPreset, top: float, open_at: float, d_min: float, d_max: fl
     bottom = z_left - 0.3 * p.hole           # the left wall reaches into the drum
     if A > a:
         # the left wall up to the hole's top, 60 deg hopper walls from there (the right
-        # one from the hole's top edge) to the upright walls at +-A
-        walls.append(upright(-a, bottom, z_hole, "left wall"))
+        # one from the hole's top edge) to the upright walls at xc +- A
+        walls.append(upright(xc - a, bottom, z_hole, "left wall"))
         run = (A - a) / math.cos(HOPPER_SLOPE)
         for side in (-1.0, 1.0):
-            mid = [side * 0.5 * (a + A), 0, 0.5 * (z_hole + z_hopper)]
+            mid = [xc + side * 0.5 * (a + A), 0, 0.5 * (z_hole + z_hopper)]
             walls.append(Wall.rectangle(mid, [-side * math.sin(HOPPER_SLOPE), 0,
                                               math.cos(HOPPER_SLOPE)],
                                         [0, 1, 0], p.gap, run, material=ACRYLIC,
                                         name="hopper left" if side < 0 else "hopper right"))
-        walls += [upright(-A, z_hopper, top, "upper left"),
-                  upright(A, z_hopper, top, "upper right")]
+        walls += [upright(xc - A, z_hopper, top, "upper left"),
+                  upright(xc + A, z_hopper, top, "upper right")]
     else:
-        walls += [upright(-a, bottom, top, "left wall"), upright(a, z_hole, top, "right wall")]
-    plug_x = a + 0.3 * d_min
-    walls.append(Wall.rectangle([plug_x, 0, 0.5 * (bottom + z_hole)], [1, 0, 0],
-                                [0, 1, 0], p.gap, z_hole - bottom,
+        walls += [upright(xc - a, bottom, top, "left wall"),
+                  upright(xc + a, z_hole, top, "right wall")]
+    plug_x = xc + a + 0.3 * d_min
+    plug_low = z_hole - 1.3 * p.hole         # the plug reaches into the drum under the hole
+    walls.append(Wall.rectangle([plug_x, 0, 0.5 * (plug_low + z_hole)], [1, 0, 0],
+                                [0, 1, 0], p.gap, z_hole - plug_low,
                                 material=ACRYLIC, name="plug",
                                 schedule=(Motion(open_at, velocity=(0, 0, 0.5)),
                                           Motion(open_at + 2 * (p.hole + d_max) / 0.5,
@@ -212,7 +229,7 @@ def run_drop_batch(parameter_sets, preset="tiny", seeds=0, *, device=None,
     say = progress or (lambda message: None)
     t0 = time.perf_counter()
     open_at = p.settle_s
-    a, A, _, z_hole, z_hopper = p.container()
+    xc, a, A, _, z_hole, z_hopper = p.container()
     zc = p.drum_height
     z_fill = max(z_hopper, zc + p.drum_radius)
     b = ModelBuilder()
@@ -224,8 +241,8 @@ def run_drop_batch(parameter_sets, preset="tiny", seeds=0, *, device=None,
         d = sizes.sample(n, rng)
         reach = d * common.particle_shape(params).extent
         margin = 0.05 * d.max()
-        x = common.box_fill(n, reach, [-A + margin, -0.5 * p.gap + margin, z_fill],
-                            [A - margin, 0.5 * p.gap - margin], rng)
+        x = common.box_fill(n, reach, [xc - A + margin, -0.5 * p.gap + margin, z_fill],
+                            [xc + A - margin, 0.5 * p.gap - margin], rng)
         top = float(x[:, 2].max()) + reach.max()
         walls = rig_walls(p, top, open_at, float(d.min()), float(d.max()))
         if p.rig_material != "acrylic":
@@ -234,7 +251,7 @@ def run_drop_batch(parameter_sets, preset="tiny", seeds=0, *, device=None,
             fixed = common.wall_law(dict(params, **ACRYLIC_VALUES))
             walls = [replace(w, law=fixed) if w.material is ACRYLIC else w for w in walls]
         rigs.append(walls)
-        span = max(A, p.drum_radius + p.plate_length) + 0.05
+        span = max(A - xc, p.drum_radius + p.plate_length) + 0.05
         b.add_world(x, 0.5 * d, material=common.particle_material(p, params),
                     law=common.contact_law(params), wall_law=common.wall_law(params),
                     body=common.body_forces(params), walls=walls,
@@ -250,9 +267,9 @@ def run_drop_batch(parameter_sets, preset="tiny", seeds=0, *, device=None,
     mass = [sim.model.mass[sl] for sl in slices]
 
     def in_container():
-        """Each world's particles above the hole's top, or between the walls on the drum."""
+        """Each world's particles above the hole's top, or before the hole's wall."""
         x = sim.positions()
-        inside = sim.active() & (x[:, 2] > zc) & ((x[:, 2] > z_hole) | (x[:, 0] < a))
+        inside = sim.active() & (x[:, 2] > zc) & ((x[:, 2] > z_hole) | (x[:, 0] < xc + a))
         return [inside[sl] for sl in slices]
 
     start = [float(mass[w][c].sum()) for w, c in enumerate(in_container())]
@@ -266,7 +283,7 @@ def run_drop_batch(parameter_sets, preset="tiny", seeds=0, *, device=None,
         now = sim.bodies()          # the particles' centres (of clumps: their bodies')
         x, v, r = now["positions"], now["velocities"], now["radii"]
         free = (now["active"] & (v[:, 2] > 0) & (x[:, 2] < zc - p.drum_radius - r)
-                & ((x - plate_point) @ normal > 2 * r) & (x[:, 0] > a))
+                & ((x - plate_point) @ normal > 2 * r) & (x[:, 0] > xc + a))
         reach = np.where(free, x[:, 2] + v[:, 2] ** 2 / (2 * G), -np.inf)
         for w, sl in enumerate(bodies):
             np.maximum(apex[w], reach[sl], out=apex[w])
@@ -320,7 +337,8 @@ def write_outputs(record: dict, directory) -> list:
     def draw(axes):
         side, tops = axes
         common.draw_side_view(side, fin["positions"], fin["radii"])
-        side.set_xlim(-max(p.hopper_half_width, p.half_width) * 1e3 - 10,
+        xc, _, A = p.container()[:3]
+        side.set_xlim((xc - A) * 1e3 - 10,
                       (p.drum_radius + p.plate_length) * 1e3)
         side.set_ylim(0, None)
         side.set_title(f"discharging: {record['discharge_rate_g_s']:.2f} g/s", fontsize=9)
