@@ -303,3 +303,49 @@ def test_central_composite_reproduces_adilet_table9_collision_height():
     # mm above PLA's target of 235 mm (Table 7)
     row = np.array([[(0.294 - 0.25) / 0.05, (0.099 - 0.15) / 0.05, (0.491 - 0.5) / 0.1]])
     assert abs(float(f.predict(row)[0]) - 235.0) < 2.0
+
+
+def test_the_xie_chain_driver_on_a_stand_in(tmp_path, monkeypatch, capsys):
+    """examples/response-surface/xie2021_funnel_chain.py end to end, with an analytic
+    stand-in for the funnel (its angle rises with mu_r, mu_s and gamma; a tray left
+    empty where the wall's rolling friction is 0 and mu_s low): the screen, the path
+    towards 32.05 deg, the Box-Behnken design around its nearest step, the optimum and
+    five confirmations; a second call resumes from the files and simulates nothing."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(
+        "xie_chain", HERE / "examples" / "response-surface" / "xie2021_funnel_chain.py")
+    chain = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(chain)
+    calls = []
+
+    def stand_in(sets, seeds, preset, device):
+        calls.append(len(sets))
+        out = []
+        for s, seed in zip(sets, seeds):
+            angle = (12 + 40 * s["mu_r"] + 15 * s["mu_s"] + 150 * s["surface_energy"]
+                     + 0.2 * (-1) ** seed)
+            empty = s["wall_mu_r"] == 0 and s["mu_s"] < 0.3 and s["mu_r"] == 0
+            out.append({"status": "empty" if empty else "ok", "seed": seed,
+                        "angle_of_repose_deg": None if empty else angle, "wall_s": 1.0,
+                        "device": "stand-in"})
+        return out
+
+    monkeypatch.setattr(chain, "run_sets", stand_in)
+    argv = ["--out", str(tmp_path), "--seeds", "2"]
+    assert chain.main(argv) == 0
+    assert calls == [26, 12, 30, 5]
+    screen = json.loads((tmp_path / "screen.json").read_text())
+    assert 0.0 in screen["means"]                   # the empty tray counts as 0 deg
+    path = json.loads((tmp_path / "path.json").read_text())
+    assert path["ascend"] and path["means"][0] < chain.TARGET_DEG < max(path["means"])
+    bbd = json.loads((tmp_path / "box-behnken.json").read_text())
+    k = bbd["nearest_step"]
+    assert abs(path["means"][k] - chain.TARGET_DEG) == min(
+        abs(m - chain.TARGET_DEG) for m in path["means"])
+    assert bbd["optimum"]["predicted"] == pytest.approx(chain.TARGET_DEG, abs=0.01)
+    confirm = json.loads((tmp_path / "confirm.json").read_text())
+    assert len(confirm["values"]) == 5 and confirm["relative_error_percent"] < 2.0
+    assert "5 confirmations" in (tmp_path / "summary.md").read_text()
+    capsys.readouterr()
+    assert chain.main(argv) == 0 and calls == [26, 12, 30, 5]

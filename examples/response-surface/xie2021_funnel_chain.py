@@ -100,26 +100,35 @@ def replicate(rows, n_seeds, first_seed=0):
     return sets, seeds, index
 
 
-def usable(recs, response):
-    return np.array([r["status"] == "ok" and r.get(response) is not None
-                     and math.isfinite(r[response]) for r in recs])
+def responses(recs, response) -> np.ndarray:
+    """Each record's angle; NaN where it has none. A tray left empty (every sphere rolled
+    off it) has no heap, and its angle counts as 0 deg."""
+    def one(r):
+        if r["status"] == "empty":
+            return 0.0
+        v = r.get(response)
+        return v if r["status"] == "ok" and v is not None and math.isfinite(v) else np.nan
+
+    return np.array([one(r) for r in recs], float)
 
 
 def run_means(recs, index, n_rows, response):
     """Each design row's mean response over its usable worlds (NaN where none is)."""
-    ok = usable(recs, response)
-    y = np.array([r[response] if o else np.nan for r, o in zip(recs, ok)], float)
+    y = responses(recs, response)
+    ok = np.isfinite(y)
     idx = np.asarray(index)
     return np.array([np.nanmean(y[idx == i]) if np.any(ok & (idx == i)) else np.nan
                      for i in range(n_rows)])
 
 
-def step_screen(a):
+def step_screen(a, recs=None):
+    """The screen; ``recs``: its records from an earlier run (only analysed again)."""
     design = rs.plackett_burman(screen_factors(a.preset), dummies=2, center=1, seed=1)
     rows = design.runs()
     order = np.arange(len(design.coded)) if design.run_order is None else design.run_order
     sets, seeds, index = replicate(rows, a.seeds)
-    recs = run_sets(sets, seeds, a.preset, a.device)
+    if recs is None or [r["seed"] for r in recs] != seeds:
+        recs = run_sets(sets, seeds, a.preset, a.device)
     y = run_means(recs, index, len(rows), a.response)
     coded = design.coded[order]
     out = {"design": {"names": design.names, "coded": coded.tolist(),
@@ -196,9 +205,9 @@ def step_box_behnken(a, path):
     sets, seeds, index = replicate(rows, a.seeds, first_seed=2000)
     recs = run_sets(sets, seeds, a.preset, a.device)
     coded = design.coded[order]
-    ok = usable(recs, a.response)
-    X = coded[np.asarray(index)][ok]
-    y = np.array([r[a.response] for r, o in zip(recs, ok) if o], float)
+    y = responses(recs, a.response)
+    ok = np.isfinite(y)
+    X, y = coded[np.asarray(index)][ok], y[ok]
     full = rs.fit_response(X, y, design.names, model="quadratic", low=design.low,
                            high=design.high, response=a.response)
     reduced = rs.reduce_model(full, a.alpha)
@@ -215,8 +224,8 @@ def step_confirm(a, bbd):
     params = dict(bbd["held"], **bbd["optimum"]["actual"])
     seeds = list(range(3000, 3000 + a.confirm))
     recs = run_sets([params] * a.confirm, seeds, a.preset, a.device)
-    ok = usable(recs, a.response)
-    y = np.array([r[a.response] for r, o in zip(recs, ok) if o], float)
+    y = responses(recs, a.response)
+    y = y[np.isfinite(y)]
     mean = float(y.mean()) if len(y) else float("nan")
     return {"parameters": params, "seeds": seeds, "records": recs, "values": y.tolist(),
             "mean": mean, "sd": float(y.std(ddof=1)) if len(y) > 1 else float("nan"),
@@ -298,7 +307,9 @@ def main(argv=None) -> int:
                  "--workers >= 1")
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
-    runners = {"screen": lambda done: step_screen(a),
+    failed = out / "screen.failed.json"
+    earlier = json.loads(failed.read_text())["records"] if failed.exists() else None
+    runners = {"screen": lambda done: step_screen(a, earlier),
                "path": lambda done: step_path(a, done["screen"]),
                "box-behnken": lambda done: step_box_behnken(a, done["path"]),
                "confirm": lambda done: step_confirm(a, done["box-behnken"])}
@@ -313,9 +324,10 @@ def main(argv=None) -> int:
             res = runners[name](done)
             res["seconds"] = time.perf_counter() - t0
             if name == "screen" and "effects" not in res:
-                path.with_suffix(".failed.json").write_text(json.dumps(common.to_jsonable(res)))
-                print(f"the screen has runs without a usable {a.response}: see "
-                      f"{path.with_suffix('.failed.json')}", file=sys.stderr)
+                failed.write_text(json.dumps(common.to_jsonable(res)))
+                print(f"the screen has runs without a usable {a.response}: see {failed} "
+                      f"(its records are analysed again, not rerun, on the next call)",
+                      file=sys.stderr)
                 return 1
             tmp = path.with_suffix(".tmp")
             tmp.write_text(json.dumps(common.to_jsonable(res), indent=1))
