@@ -252,7 +252,8 @@ def summary(a, done) -> str:
             lines += [f"| {k} | {e['effect']:+.2f} | {e['F']:.3g} | {e['p']:.2g} |"
                       for k, e in eff]
         if name == "screen":
-            lines.append(f"centre point: {_deg(res['means'][-1])} deg")
+            centre = [m for m, c in zip(res["means"], res["design"]["coded"]) if not any(c)]
+            lines.append(f"centre point: {_deg(centre[0])} deg")
         if name == "path":
             lines.append(f"{'ascent' if res['ascend'] else 'descent'}, first-order R^2 "
                          f"{res['r2']:.3f}")
