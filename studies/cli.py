@@ -10,7 +10,8 @@
                                 [--batch-size B]
     demwarp study anova TABLE.csv [--factor NAME=LOW,HIGH ...] [--response NAME ...]
                         [--model linear|2fi|quadratic] [--reduce ALPHA] [--json] [--out DIR]
-    demwarp study optimise DIR|TABLE.csv --target MEASURE=VALUE[:WEIGHT] ... [--factor NAME=LOW,HIGH ...] [--confirm N]
+    demwarp study optimise DIR|TABLE.csv --target MEASURE=VALUE[:WEIGHT] ...
+                           [--factor NAME=LOW,HIGH ...] [--confirm N]
     demwarp study analyze DIR
     demwarp study report DIR
     demwarp calibrate MEASURED [--twin T] [--preset P] [--free ...] [--out DIR] [--json]

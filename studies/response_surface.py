@@ -530,7 +530,8 @@ def read_run_table(path, factors: Mapping | None = None, responses: Sequence[str
     """A CSV run table (a header, one column per factor and per response) as (coded
     runs, factor names, low, high, {response: values}).  ``factors``: name -> (actual
     value coded -1, coded +1); without it every column that is not a response is a
-    factor already in coded units."""
+    factor already in coded units.  Without ``responses``, every other column of numbers
+    is one; a column of text (a run's status, say) is a response only when named."""
     import csv
     from pathlib import Path
 
@@ -542,28 +543,29 @@ def read_run_table(path, factors: Mapping | None = None, responses: Sequence[str
     if len(rows) < 2:
         raise ValueError(f"{p}: need a header and at least one run")
     header = [h.strip() for h in rows[0]]
-    data = {}
-    for j, h in enumerate(header):
-        try:
-            data[h] = np.array([float(r[j]) for r in rows[1:]])
-        except (ValueError, IndexError):
-            bad = next((r for r in rows[1:] if len(r) <= j or not _is_float(r[j])), None)
-            raise ValueError(f"{p}: column {h!r} has a non-number "
-                             f"{(bad[j] if bad and len(bad) > j else '(missing)')!r}") from None
+    text = {h: [r[j] if j < len(r) else "" for r in rows[1:]] for j, h in enumerate(header)}
+
+    def numbers(name):
+        bad = next((v for v in text[name] if not _is_float(v)), None)
+        if bad is not None:
+            raise ValueError(f"{p}: column {name!r} has a non-number {bad or '(missing)'!r}")
+        return np.array([float(v) for v in text[name]])
+
     factors = dict(factors or {})
     for name in list(factors) + list(responses or []):
-        if name not in data:
+        if name not in text:
             raise ValueError(f"{p}: no column {name!r}; the columns are {', '.join(header)}")
     if responses:
         resp = list(responses)
     elif factors:
-        resp = [h for h in header if h not in factors]
+        resp = [h for h in header if h not in factors and all(map(_is_float, text[h]))]
     else:
         raise ValueError("give the factors (--factor NAME=LOW,HIGH) or the responses "
                          "(--response NAME)")
     names = list(factors) if factors else [h for h in header if h not in resp]
     if not names or not resp:
         raise ValueError(f"{p}: need at least one factor and one response column")
+    data = {h: numbers(h) for h in names + resp}
     if factors:
         _, low, high = _factors(factors)
         coded = np.column_stack([(data[n] - (lo + hi) / 2) / ((hi - lo) / 2)

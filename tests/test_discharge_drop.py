@@ -70,7 +70,8 @@ def test_collision_height_rises_with_the_restitution(restitutions):
 def test_a_resting_drum_holds_the_material(restitutions):
     """The metering: with the drum at rest the plug opens but the material stays (the
     heap beyond the hole stands on the drum's top); the same fill, the drum turning at
-    10 rpm, discharges. Measured (2026-12-16, seed 0): at rest 0.011 g/s (one sphere in
+    10 rpm, discharges. Measured (2026-12-16, seed 0, the default particle-wall restitution):
+    at rest 0.011 g/s (one sphere in
     the 2 s window) at mu_s 0.35 and nothing at 0.15; turning, 0.93 g/s (about 30
     spheres a second)."""
     resting = discharge_drop.get_preset("tiny").with_(rpm=0.0)

@@ -211,6 +211,16 @@ def test_anova_command_json(tmp_path, capsys):
     assert main(["study", "optimise", str(XIE_BBD), "--target", "angle_of_repose_deg=32.05",
                  "--confirm", "2", *codings]) == 2
     assert "--confirm needs a study folder" in capsys.readouterr().err
+    # a column of text (the runs' status, as adilet2021_runs.py writes) is no response
+    # unless it is named, and then it is refused
+    table = tmp_path / "with-status.csv"
+    lines = XIE_BBD.read_text().splitlines()
+    body = [ln for ln in lines if ln and not ln.startswith("#")]
+    table.write_text("\n".join([body[0] + ",status"] + [ln + ",ok" for ln in body[1:]]))
+    _, _, _, _, ys = rs.read_run_table(table, XIE_FACTORS)
+    assert "status" not in ys and "angle_of_repose_deg" in ys
+    with pytest.raises(ValueError, match="column 'status' has a non-number 'ok'"):
+        rs.read_run_table(table, XIE_FACTORS, ["status"])
 
 
 ADILET_CCD = HERE / "examples" / "response-surface" / "adilet2021-sandglass-ccd.csv"

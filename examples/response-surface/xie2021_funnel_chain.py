@@ -6,7 +6,7 @@ confirmation runs.
 
     python examples/response-surface/xie2021_funnel_chain.py --preset paper --device cuda \\
         --out runs/xie-funnel [--seeds 2] [--until screen|path|box-behnken|confirm]
-    python examples/response-surface/xie2021_funnel_chain.py --preset small --workers 2 \
+    python examples/response-surface/xie2021_funnel_chain.py --preset small --workers 2 \\
         --out runs/xie-funnel-small
 
 Each step writes ``OUT/<step>.json`` (its design, records and analysis); a step whose
@@ -49,8 +49,6 @@ XIE_OPTIMUM = {"mu_r": 0.056, "mu_s": 0.355, "surface_energy": 0.011}
 """Xie 2021's calibrated values (its section 3.4)."""
 PATH_FACTORS = ("mu_r", "mu_s", "surface_energy")
 STEPS = ("screen", "path", "box-behnken", "confirm")
-MEASURES = ("angle_of_repose_deg", "angle_of_repose_line_deg", "pile_height_mm",
-            "heap_mass_g")
 
 
 def screen_factors(preset) -> dict:
