@@ -598,3 +598,55 @@ def test_otsu_threshold_maximises_the_between_class_variance():
         lo, hi = q[q < threshold], q[q >= threshold]
         ours = len(lo) * len(hi) / len(q) ** 2 * (lo.mean() - hi.mean()) ** 2
         assert ours == pytest.approx(best, rel=1e-9), (trial, threshold, best_split)
+
+
+@pytest.mark.parametrize("precision", ["float32", "float64"])
+def test_device_drum_camera_matches_the_host_images(precision):
+    """The drum twin's images are made on the simulation's device. On the CPU they must be
+    the host rasteriser's exactly, world by world: each pixel, each interface column, and
+    an exposure's half-the-frames threshold (a disc that moves between frames)."""
+    from demwarp.materials import ContactLaw, Material
+    from demwarp.model import ModelBuilder
+    from demwarp.simulation import Simulation
+
+    rng = np.random.default_rng(3)
+    b = ModelBuilder()
+    beds = []
+    for _ in range(3):
+        n = 60
+        x = np.zeros((n, 3))
+        x[:, 0] = np.linspace(-0.035, 0.035, n) + rng.uniform(-1e-4, 1e-4, n)
+        x[:, 1] = np.where(np.arange(n) % 2, 0.01, 0.03)  # two layers, no overlaps
+        x[:, 2] = rng.uniform(-0.03, 0.0, n)
+        r = rng.uniform(0.0008, 0.0012, n)
+        b.add_world(x, r, material=Material(density=1000.0, youngs=5e6, poisson=0.3),
+                    law=ContactLaw(), box=([-0.05, -0.05, -0.05], [0.05, 0.05, 0.05]))
+        beds.append((x, r))
+    sim = Simulation(b.finalize(), dt=1e-5, device="cpu", precision=precision)
+    cam = measure.DrumCamera(sim, 0.084, 200)
+    cam.start()
+    cam.frame()
+    images = cam.images()
+    interfaces = cam.interfaces(0.1)
+    x_dev = sim.positions()
+    for w, (_, r) in enumerate(beds):
+        sl = sim.model.world_slice(w)
+        ref = measure.binarise_occupancy(measure.drum_occupancy_image(x_dev[sl][:, [0, 2]], r, 0.084, px=200))
+        assert ref.sum() > 1000
+        assert np.array_equal(images[w], ref)
+        assert np.array_equal(interfaces[w], measure.interface(ref, 0.1), equal_nan=True)
+    # a three-frame exposure: powder where covered in at least two frames
+    frames = []
+    cam.start()
+    for k in range(3):
+        if k:
+            sim.step(400)  # the spheres fall by several pixels
+        cam.frame()
+        frames.append([measure.drum_occupancy_image(sim.positions(w)[:, [0, 2]], beds[w][1], 0.084,
+                                                    px=200) for w in range(3)])
+    for w in range(3):
+        ref = measure.binarise_occupancy(sum(f[w] for f in frames) / 3.0)
+        assert not np.array_equal(ref, frames[0][w] > 0)  # the frames differ
+        assert np.array_equal(cam.images()[w], ref)
+        assert np.array_equal(cam.interfaces(0.1)[w], measure.interface(ref, 0.1),
+                              equal_nan=True)

@@ -490,7 +490,8 @@ def _pour_and_cut(sets, seeds, preset: DrumPreset, device):
 
 
 class _Camera:
-    """Exposure images of every world of a rotating simulation."""
+    """Exposures of every world of a rotating simulation (:class:`twins.measure.DrumCamera`,
+    on the simulation's device)."""
 
     def __init__(self, sim, preset: DrumPreset):
         self.sim = sim
@@ -498,37 +499,51 @@ class _Camera:
         frames = max(1, int(preset.exposure_frames))
         self.frames = frames
         self.tick = max(1, int(round(preset.exposure_s / max(frames - 1, 1) / sim.dt)))
+        self.device = measure.DrumCamera(sim, DRUM_DIAMETER_M, preset.px)
 
     def expose(self):
-        """Step through one exposure; return one bool image per world."""
-        acc = None
+        """Step through one exposure; return its bool images and interfaces (one row per
+        world)."""
+        self.device.start()
         for k in range(self.frames):
             if k:
                 self.sim.step(self.tick)
-            occ = [measure.drum_occupancy_image(x[:, [0, 2]], r, DRUM_DIAMETER_M, px=self.preset.px)
-                   for x, r in _world_arrays(self.sim)]
-            acc = occ if acc is None else [a + o for a, o in zip(acc, occ)]
-        return [measure.binarise_occupancy(a / self.frames) for a in acc]
+            self.device.frame()
+        return self.device.images(), self.device.interfaces(CROP)
+
+    def snapshot(self):
+        """The interfaces of one frame (no exposure), one row per world."""
+        self.device.start()
+        self.device.frame()
+        return self.device.interfaces(CROP)
 
     @property
     def exposure_steps(self) -> int:
         return self.tick * (self.frames - 1)
 
 
-def _frame_angles(sim, px: int) -> tuple:
+def _bed_angles(sim) -> tuple:
+    """Per world (arrays): the bed centroid's x [m] and :func:`bed_angle_deg`, for all
+    worlds at once (NaN for a world with no active particle)."""
+    m = sim.model
+    x = sim.positions()
+    w = m.radius**3 * sim.active()
+    starts = m.world_start[:-1]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        total = np.add.reduceat(w, starts)
+        cx = np.add.reduceat(w * x[:, 0], starts) / total
+        cz = np.add.reduceat(w * x[:, 2], starts) / total
+    return cx, np.degrees(np.arctan2(-cx, -cz))
+
+
+def _frame_angles(sim, cam: _Camera) -> tuple:
     """Per world: the dynamic angle (line fit over the chord) of one frame (no exposure)
     and the bed's centre-of-mass angle :func:`bed_angle_deg`."""
-    surf, bed = [], []
-    for x, r in _world_arrays(sim):
-        img = measure.binarise_occupancy(measure.drum_occupancy_image(x[:, [0, 2]], r, DRUM_DIAMETER_M,
-                                                          px=px))
-        surf.append(measure.dynamic_angle(measure.interface(img, crop=CROP), chord=CHORD,
-                                    rotation=ROTATION, method="fit"))
-        bed.append(bed_angle_deg(x, r))
-    return surf, bed
+    surf = measure.fitted_angles(cam.snapshot(), chord=CHORD, rotation=ROTATION)
+    return list(surf), list(_bed_angles(sim)[1])
 
 
-def _spin_up(sim, preset: DrumPreset):
+def _spin_up(sim, cam: _Camera, preset: DrumPreset):
     """Stage 2: spin until every world is steady (or the time limit). Each window of
     ``spinup_window_s`` gives one value per world of the surface's dynamic angle, of the
     bed's centre-of-mass angle and of the kinetic energy per unit mass: the mean of
@@ -547,7 +562,7 @@ def _spin_up(sim, preset: DrumPreset):
         samples = {k: [] for k in keys}
         for _ in range(ns):
             sim.step(sub)
-            surf, bed = _frame_angles(sim, preset.px)
+            surf, bed = _frame_angles(sim, cam)
             samples["angle_deg"].append(surf)
             samples["bed_angle_deg"].append(bed)
             samples["energy_J_kg"].append(_energy_per_mass(sim))
@@ -572,25 +587,28 @@ def _spin_up(sim, preset: DrumPreset):
 
 def _record(sim, cam: _Camera, preset: DrumPreset):
     """Stage 3: ``n_images`` exposures ``image_interval_s`` apart; per world a list of
-    bool images, their start times, and the bed centroid x of each image's frame."""
+    bool images and their interfaces, the images' start times, and the bed centroid x and
+    angle of each image's first frame."""
     nw = sim.model.n_worlds
     gap = max(0, int(round(preset.image_interval_s / sim.dt)) - cam.exposure_steps)
-    images = [[] for _ in range(nw)]
+    images, interfaces = [[] for _ in range(nw)], [[] for _ in range(nw)]
     times, centroid = [], [[] for _ in range(nw)]
     for k in range(int(preset.n_images)):
         if k:
             sim.step(gap)
         times.append(sim.time)
-        for w, (x, r) in enumerate(_world_arrays(sim)):
-            centroid[w].append((float(np.average(x[:, 0], weights=r**3)), bed_angle_deg(x, r)))
-        for w, img in enumerate(cam.expose()):
-            images[w].append(img)
-    return images, times, centroid
+        for w, c in enumerate(zip(*_bed_angles(sim))):
+            centroid[w].append((float(c[0]), float(c[1])))
+        imgs, ifs = cam.expose()
+        for w in range(nw):
+            images[w].append(imgs[w])
+            interfaces[w].append(ifs[w])
+    return images, interfaces, times, centroid
 
 
-def _result(rpm, images, times, centroid, steady, steady_at, hist_w, t_spin):
-    m = measure.measure_drum(images, diameter_m=DRUM_DIAMETER_M, crop=CROP, chord=CHORD,
-                       rotation=ROTATION)
+def _result(rpm, images, interfaces, times, centroid, steady, steady_at, hist_w, t_spin):
+    m = measure.measure_interfaces(np.stack(interfaces), diameter_m=DRUM_DIAMETER_M,
+                                   chord=CHORD, rotation=ROTATION)
     return {
         "rpm": float(rpm),
         "steady": bool(steady), "spinup_s": float(steady_at), "spinup_run_s": float(t_spin),
@@ -666,11 +684,11 @@ def run_drum_batch(parameter_sets, rpm=DEFAULT_RPM, preset="tiny", seeds=0, *, d
                         wall_overlap=0.25)  # a settled, loaded bed: its overlaps are real
     sim = Simulation(b.finalize(), dt=common.time_step_of(p, sets[0]), device=device)
     cam = _Camera(sim, p)
-    steady, steady_at, hist = _spin_up(sim, p)
+    steady, steady_at, hist = _spin_up(sim, cam, p)
     t_spin = sim.time
     if progress is not None:
         progress(f"spin-up done at t = {sim.time:.3f} s")
-    images, times, centroid = _record(sim, cam, p)
+    images, interfaces, times, centroid = _record(sim, cam, p)
     t_rec = sim.time - t_spin
     if progress is not None:
         progress(f"record done at t = {sim.time:.3f} s")
@@ -685,8 +703,8 @@ def run_drum_batch(parameter_sets, rpm=DEFAULT_RPM, preset="tiny", seeds=0, *, d
             w = s_idx * len(speeds) + k
             hist_w = {k: (v if k == "time_s" else v[w]) for k, v in hist.items()}
             rec_times = [t - t_spin for t in times]
-            res = _result(v, images[w], rec_times, centroid[w], steady[w], steady_at[w], hist_w,
-                          t_spin)
+            res = _result(v, images[w], interfaces[w], rec_times, centroid[w], steady[w],
+                          steady_at[w], hist_w, t_spin)
             res["lost_particles"] = lost[w]
             results.append(res)
         status = "ok" if all(r["steady"] for r in results) else "unsteady"

@@ -115,8 +115,10 @@ from __future__ import annotations
 import math
 import warnings
 from pathlib import Path
+from typing import Any
 
 import numpy as np
+import warp as wp
 
 __all__ = [
     "otsu_threshold",
@@ -126,9 +128,12 @@ __all__ = [
     "interface",
     "interface_x",
     "dynamic_angle",
+    "fitted_angles",
     "cohesive_index",
     "cubic_fit",
     "measure_drum",
+    "measure_interfaces",
+    "DrumCamera",
     "heap_silhouette",
     "silhouette_profile",
     "gaussian_profile_angle",
@@ -462,17 +467,34 @@ def dynamic_angle(interface_avg, chord=0.2, rotation="clockwise", method="chord"
     half = ch * n / 2.0
     sign = 1.0 if rotation == "clockwise" else -1.0
     if method == "fit":
-        x = interface_x(n)
-        sel = np.abs(x) <= half
-        ok = sel & np.isfinite(y)
-        if ok.sum() < max(2, 0.5 * sel.sum()):
-            return float("nan")
-        slope = np.polyfit(x[ok], y[ok], 1)[0]
-        return float(np.degrees(np.arctan(-sign * slope)))
+        return float(fitted_angles(y[None, :], chord, rotation)[0])
     yl, yr = _interp_at(y, -half), _interp_at(y, +half)
     if not (np.isfinite(yl) and np.isfinite(yr)):
         return float("nan")
     return float(np.degrees(np.arctan2(sign * (yl - yr), 2.0 * half)))
+
+
+def fitted_angles(interfaces, chord=0.2, rotation="clockwise") -> np.ndarray:
+    """:func:`dynamic_angle` with ``method="fit"`` of each row of ``interfaces`` (k, n) at
+    once (deg, NaN where fewer than half the chord's columns have an interface)."""
+    y = _finite_array("interfaces", interfaces, ndim=2, allow_nan=True)
+    ch = _fraction("chord", chord, 0.0, 1.0, lo_open=True)
+    if rotation not in ("clockwise", "counterclockwise"):
+        raise ValueError(f"rotation must be 'clockwise' or 'counterclockwise', got {rotation!r}")
+    sign = 1.0 if rotation == "clockwise" else -1.0
+    x = interface_x(y.shape[1])
+    sel = np.abs(x) <= ch * y.shape[1] / 2.0
+    ok = sel[None, :] & np.isfinite(y)
+    count = ok.sum(axis=1)
+    xs = np.where(ok, x[None, :], 0.0)
+    ys = np.where(ok, y, 0.0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        xm = xs.sum(axis=1) / count
+        ym = ys.sum(axis=1) / count
+        dx = np.where(ok, x[None, :] - xm[:, None], 0.0)
+        slope = (dx * (ys - ym[:, None])).sum(axis=1) / (dx**2).sum(axis=1)
+    angle = np.degrees(np.arctan(-sign * slope))
+    return np.where(count >= max(2, 0.5 * sel.sum()), angle, np.nan)
 
 
 def cohesive_index(interfaces, diameter_m=0.084) -> dict:
@@ -562,14 +584,23 @@ def measure_drum(images, diameter_m=0.084, crop=0.10, chord=0.2, rotation="clock
     for k, im in enumerate(images):
         if np.shape(im) != shape:
             raise ValueError(f"images[{k}] has shape {np.shape(im)}, images[0] has {shape}")
-    d = _positive("diameter_m", diameter_m)
     ifs = np.stack([interface(_bool_image(f"images[{k}]", im), crop) for k, im in enumerate(images)])
+    return measure_interfaces(ifs, diameter_m=diameter_m, chord=chord, rotation=rotation)
+
+
+def measure_interfaces(interfaces, diameter_m=0.084, chord=0.2, rotation="clockwise") -> dict:
+    """The measures of :func:`measure_drum` from the images' interfaces (k, n) (rows of
+    :func:`interface`, e.g. from :class:`DrumCamera`)."""
+    ifs = _finite_array("interfaces", interfaces, ndim=2, allow_nan=True)
+    if ifs.shape[0] == 0:
+        raise ValueError("interfaces is empty")
+    d = _positive("diameter_m", diameter_m)
     n = ifs.shape[1]
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", category=RuntimeWarning)
         avg = np.nanmean(ifs, axis=0)
     out = {
-        "n_images": len(images),
+        "n_images": ifs.shape[0],
         "px": n,
         "mm_per_px": d * 1e3 / n,
         "x_px": interface_x(n),
@@ -578,7 +609,7 @@ def measure_drum(images, diameter_m=0.084, crop=0.10, chord=0.2, rotation="clock
         "dynamic_angle_deg": dynamic_angle(avg, chord=chord, rotation=rotation),
         "dynamic_angle_fit_deg": dynamic_angle(avg, chord=chord, rotation=rotation, method="fit"),
     }
-    if len(images) >= 2:
+    if ifs.shape[0] >= 2:
         ci = cohesive_index(ifs, diameter_m=d)
     else:
         ci = {"cohesive_index_px": np.nan, "cohesive_index_px800": np.nan,
@@ -590,6 +621,145 @@ def measure_drum(images, diameter_m=0.084, crop=0.10, chord=0.2, rotation="clock
     for key, val in cubic_fit(avg, diameter_m=d).items():
         out["cubic_" + key] = val
     return out
+
+
+# --------------------------------------------------------------------------- GranuDrum on the device
+
+
+@wp.kernel
+def _paint_discs(x: wp.array(dtype=Any), radius: wp.array(dtype=wp.float64),
+                 active: wp.array(dtype=int), world: wp.array(dtype=int),
+                 diameter: wp.float64, stamp: int, mark: wp.array3d(dtype=int)):
+    # one thread per particle: stamp every pixel whose centre its disc covers; the same
+    # column intervals and roundings as _raster_discs, in float64, so the images agree
+    p = wp.tid()
+    if active[p] == 0:
+        return
+    n = mark.shape[1]
+    u = wp.float64(x[p][0])
+    v = wp.float64(x[p][2])
+    r = radius[p]
+    half = diameter * wp.float64(0.5)
+    du = diameter / wp.float64(n)
+    j_lo = int(wp.ceil((u - r + half) / du - wp.float64(0.5)))
+    span = int(wp.ceil(wp.float64(2.0) * r / du)) + 2
+    w = world[p]
+    for j in range(j_lo, j_lo + span):
+        if j < 0 or j >= n:
+            continue
+        uc = -half + (wp.float64(j) + wp.float64(0.5)) * du
+        h2 = r * r - (uc - u) * (uc - u)
+        if h2 <= wp.float64(0.0):
+            continue
+        h = wp.sqrt(h2)
+        i_lo = wp.max(int(wp.ceil((half - v - h) / du - wp.float64(0.5))), 0)
+        i_hi = wp.min(int(wp.floor((half - v + h) / du - wp.float64(0.5))), n - 1)
+        for i in range(i_lo, i_hi + 1):
+            mark[w, i, j] = stamp
+
+
+@wp.kernel
+def _count_frame(mark: wp.array3d(dtype=int), stamp: int, count: wp.array3d(dtype=int)):
+    w, i, j = wp.tid()
+    if mark[w, i, j] == stamp:
+        count[w, i, j] = count[w, i, j] + 1
+
+
+@wp.kernel
+def _threshold_counts(count: wp.array3d(dtype=int), need: int, image: wp.array3d(dtype=wp.uint8)):
+    w, i, j = wp.tid()
+    image[w, i, j] = wp.uint8(0)
+    if count[w, i, j] >= need:
+        image[w, i, j] = wp.uint8(1)
+
+
+@wp.kernel
+def _column_interfaces(count: wp.array3d(dtype=int), need: int, crop: wp.float64,
+                       out: wp.array2d(dtype=wp.float64)):
+    # one thread per (world, column): interface() of the thresholded exposure
+    w, j = wp.tid()
+    n = count.shape[1]
+    half_n = wp.float64(n) * wp.float64(0.5)
+    x = wp.float64(j) + wp.float64(0.5) - half_n
+    rk = (wp.float64(1.0) - crop) * half_n
+    top = int(-1)
+    first = int(-1)
+    for i in range(n):
+        yc = half_n - (wp.float64(i) + wp.float64(0.5))
+        if x * x + yc * yc <= rk * rk:
+            if top < 0:
+                top = i
+            if count[w, i, j] >= need:
+                first = i
+                break
+    out[w, j] = wp.float64(wp.nan)
+    if first >= 0 and first != top:
+        out[w, j] = half_n - wp.float64(first)
+
+
+class DrumCamera:
+    """The drum images of every world of a :class:`demwarp.simulation.Simulation`, made on
+    its device: :func:`drum_occupancy_image` (pixel centres, ``supersample`` 1) of each
+    world's active particles (spheres, or clumps' member spheres) seen along the drum axis,
+    summed over the frames of an exposure, then thresholded as :func:`binarise_occupancy`
+    and read by :func:`interface` there. Only the interfaces (and, when asked, the bool
+    images) are copied back. On the CPU in float64 the images are those of the host
+    functions exactly.
+
+    ``start()`` begins an exposure, ``frame()`` adds the particles as they are now,
+    ``interfaces(crop)`` and ``images()`` read the exposure so far (powder where the pixel
+    was covered in at least half of its frames).
+    """
+
+    def __init__(self, sim, diameter: float, px: int):
+        self.sim = sim
+        self.diameter = _positive("diameter", diameter)
+        if int(px) != px or px < 8:
+            raise ValueError(f"px must be an integer >= 8, got {px!r}")
+        self.px = int(px)
+        dev = sim.device
+        shape = (sim.model.n_worlds, self.px, self.px)
+        self._radius = wp.array(np.asarray(sim.model.radius, np.float64), dtype=wp.float64,
+                                device=dev)
+        self._mark = wp.full(shape, -1, dtype=int, device=dev)
+        self._count = wp.zeros(shape, dtype=int, device=dev)
+        self._stamp = 0
+        self.frames = 0
+
+    def start(self):
+        self._count.zero_()
+        self.frames = 0
+
+    def frame(self):
+        st = self.sim.state
+        wp.launch(_paint_discs, dim=st.n, device=self.sim.device,
+                  inputs=[st.x, self._radius, st.active, st.world, wp.float64(self.diameter),
+                          self._stamp, self._mark])
+        wp.launch(_count_frame, dim=self._count.shape, device=self.sim.device,
+                  inputs=[self._mark, self._stamp, self._count])
+        self._stamp += 1
+        self.frames += 1
+
+    def _need(self) -> int:
+        if self.frames == 0:
+            raise ValueError("the exposure has no frame yet: call frame() first")
+        return (self.frames + 1) // 2  # count / frames >= 0.5
+
+    def interfaces(self, crop: float = 0.10) -> np.ndarray:
+        """(n_worlds, px) interface heights [px above the axis] of the exposure."""
+        c = _fraction("crop", crop, 0.0, 1.0)
+        nw = self._count.shape[0]
+        out = wp.empty((nw, self.px), dtype=wp.float64, device=self.sim.device)
+        wp.launch(_column_interfaces, dim=(nw, self.px), device=self.sim.device,
+                  inputs=[self._count, self._need(), wp.float64(c), out])
+        return out.numpy()
+
+    def images(self) -> np.ndarray:
+        """(n_worlds, px, px) bool images of the exposure."""
+        img = wp.empty(self._count.shape, dtype=wp.uint8, device=self.sim.device)
+        wp.launch(_threshold_counts, dim=self._count.shape, device=self.sim.device,
+                  inputs=[self._count, self._need(), img])
+        return img.numpy().astype(bool)
 
 
 # --------------------------------------------------------------------------- GranuHeap
