@@ -315,6 +315,26 @@ def test_heap_cone_30deg():
     # the naive cone (outer centres on the surface) reads too steep by about a degree
     naive = measure.heap_angle(cone_of_spheres(30.0, offset=False), 0.0005, n_views=4)
     assert naive["angle_deg"] > r["angle_deg"] + 0.7
+    # the second definition, lines fitted to each view's flanks, reads the cone too
+    assert abs(r["flank_angle_deg"] - 30.0) < 0.5
+    assert r["flank_angles_deg"].shape == (16,)
+
+
+def test_heap_flank_angle_differs_from_the_triangle_on_a_rounded_heap():
+    """A heap with a rounded top and a flat foot: the equal-area triangle and the flank
+    fit disagree, and the flank fit is the steeper one where the flanks are steep and
+    the top is flat (the area triangle averages the flat top in)."""
+    rng = np.random.default_rng(0)
+    b = 0.040
+    u = rng.uniform(-b / 2, b / 2, size=(60000, 2))
+    rho = np.hypot(u[:, 0], u[:, 1])
+    top = np.minimum(0.008, np.maximum(0.0, (0.019 - rho) * math.tan(math.radians(40.0))))
+    z = rng.uniform(0, 1, size=rho.size) * top
+    keep = top > 0
+    pos = np.column_stack([u[keep], z[keep]])
+    res = measure.heap_angle(pos[::3], 0.0005, n_views=4)
+    assert res["flank_angle_deg"] == pytest.approx(40.0, abs=2.5)
+    assert res["flank_angle_deg"] > res["angle_deg"] + 5.0
 
 
 def test_heap_silhouette_single_sphere():

@@ -26,6 +26,8 @@ Procedure:
 Measures (:func:`twins.measure.heap_angle`: silhouette over the 40 mm base, area-equivalent
 isosceles triangle, 16 views over 180 deg): ``angle_of_repose_deg`` (mean of the views),
 ``angle_of_repose_std_deg`` (spread over the views), ``angle_of_repose_views_deg``,
+``angle_of_repose_flank_deg`` (a second definition: straight lines fitted to each view's
+outline between 20 and 80 % of its height, :func:`twins.measure.flank_line_angle`),
 ``heap_height_mm`` (top of the highest sphere over the support), ``heap_mass_g`` (mass
 left on the support), ``runoff_mass_g`` (removed), ``tube_retained_mass_g`` (powder the
 tube carried up and still holds at the end: wall adhesion, or a plug), ``fill_mass_g``,
@@ -291,6 +293,7 @@ def run_heap_batch(parameter_sets, preset="tiny", seeds=0, *, device=None,
                       f"the heap was not at rest within the time limit ({preset.time_limit:g} s "
                       f"from the start of the lift)")
         measures = dict(angle_of_repose_deg=float("nan"), angle_of_repose_std_deg=float("nan"),
+                        angle_of_repose_flank_deg=float("nan"),
                         angle_of_repose_views_deg=[float("nan")] * N_VIEWS,
                         view_angles_deg=list(np.degrees(np.arange(N_VIEWS) * np.pi / N_VIEWS)),
                         heap_height_mm=float("nan"), heap_mass_g=float("nan"))
@@ -302,6 +305,7 @@ def run_heap_batch(parameter_sets, preset="tiny", seeds=0, *, device=None,
             on = (np.hypot(x[:, 0], x[:, 1]) < SUPPORT_RADIUS) & (x[:, 2] > 0)
             measures.update(angle_of_repose_deg=res["angle_deg"],
                             angle_of_repose_std_deg=res["angle_std_deg"],
+                            angle_of_repose_flank_deg=res["flank_angle_deg"],
                             angle_of_repose_views_deg=list(res["angles_deg"]),
                             heap_height_mm=res["height_m"] * 1e3,
                             heap_mass_g=float(m[on].sum()) * 1e3)
@@ -312,6 +316,7 @@ def run_heap_batch(parameter_sets, preset="tiny", seeds=0, *, device=None,
             device=sim.device, n_particles=model.particle_count(w),
             status=status, base=base, dt_s=float(sim.dt),
             units={"angle_of_repose_deg": "deg", "angle_of_repose_std_deg": "deg",
+                   "angle_of_repose_flank_deg": "deg",
                    "angle_of_repose_views_deg": "deg", "view_angles_deg": "deg",
                    "heap_height_mm": "mm", "heap_mass_g": "g", "runoff_mass_g": "g",
                    "tube_retained_mass_g": "g",
@@ -476,7 +481,8 @@ def cli(argv) -> int:
 # ----------------------------------------------------------------------------------
 # The twin protocol
 # ----------------------------------------------------------------------------------
-MEASURES = ("angle_of_repose_deg", "angle_of_repose_std_deg", "heap_height_mm",
+MEASURES = ("angle_of_repose_deg", "angle_of_repose_flank_deg", "angle_of_repose_std_deg",
+            "heap_height_mm",
             "heap_mass_g", "runoff_mass_g", "tube_retained_mass_g", "fill_mass_g",
             "fill_level_mm", "bulk_density_kg_m3")
 """The record's scalar measures a study dataset keeps."""
@@ -528,7 +534,8 @@ TWIN = common.Twin(
     name="heap", instrument="GranuHeap", presets=PRESETS,
     condition=common.Condition("lift_mm_s", "mm s-1", "tube lift speed", optional=True,
                                plan=(10.0, 20.0, 40.0, 60.0, 80.0, 120.0)),
-    measures={"angle_of_repose_deg": "deg", "heap_height_mm": "mm", "heap_mass_g": "g",
+    measures={"angle_of_repose_deg": "deg", "angle_of_repose_flank_deg": "deg",
+              "heap_height_mm": "mm", "heap_mass_g": "g",
               "bulk_density_kg_m3": "kg m-3", "tube_retained_mass_g": "g"},
     run_batch=run_batch, flatten=flatten, values=values, cli=cli,
     bench_minutes=15.0)  # 3 repeats of about 5 min (fill, lift, 4 images)

@@ -812,7 +812,10 @@ def heap_angle(positions, radii, n_views=16, base_diameter=0.040, px_per_m=20000
     For each of ``n_views`` views at ``k * pi / n_views`` rad, the silhouette area A above
     the support and within the base width b (:func:`heap_silhouette`) gives
     ``tan(alpha) = 4 A / b^2``. Returns ``angle_deg`` (mean over views), ``angle_std_deg``,
-    ``angles_deg`` (n_views,), ``areas_m2`` (n_views,), ``view_angles_rad`` (n_views,),
+    ``angles_deg`` (n_views,), ``flank_angle_deg`` (a second definition: the mean over the
+    views of :func:`flank_line_angle`, lines fitted to the silhouette's outline between 20
+    and 80 % of its height; NaN views skipped), ``flank_angles_deg`` (n_views,),
+    ``areas_m2`` (n_views,), ``view_angles_rad`` (n_views,),
     ``height_m`` (top of the highest sphere standing over the support, z + r), ``px_per_m``,
     ``base_diameter_m``.
     """
@@ -827,16 +830,25 @@ def heap_angle(positions, radii, n_views=16, base_diameter=0.040, px_per_m=20000
     rho = np.hypot(p[:, 0], p[:, 1])
     over = (rho - r < b / 2) & (p[:, 2] + r > 0)
     height = float(np.max(p[over, 2] + r[over])) if over.any() else 0.0
-    if height > 0:
-        areas = np.array([heap_silhouette(p[over], r[over], th, b, res, height=height).sum() * pix_area
-                          for th in views])
-    else:
-        areas = np.zeros(views.size)
+    areas = np.zeros(views.size)
+    flanks = np.full(views.size, np.nan)
+    for k, th in enumerate(views if height > 0 else ()):
+        img = heap_silhouette(p[over], r[over], th, b, res, height=height)
+        areas[k] = img.sum() * pix_area
+        try:
+            flanks[k] = flank_line_angle(*silhouette_profile(img, res, b))
+        except ValueError:  # no flank between 20 and 80 % of the height
+            pass
     angles = np.degrees(np.arctan(4.0 * areas / b**2))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        flank = float(np.nanmean(flanks))
     return {
         "angle_deg": float(angles.mean()),
         "angle_std_deg": float(angles.std()),
         "angles_deg": angles,
+        "flank_angle_deg": flank,
+        "flank_angles_deg": flanks,
         "areas_m2": areas,
         "view_angles_rad": views,
         "height_m": height,
