@@ -169,9 +169,20 @@ def _in_tube(x: np.ndarray, r: np.ndarray, edge: float) -> np.ndarray:
     return (x[:, 2] + r > edge) & (np.hypot(x[:, 0], x[:, 1]) < TUBE_RADIUS + r)
 
 
-def _heap_top(x: np.ndarray, r: np.ndarray) -> float:
-    over = (np.hypot(x[:, 0], x[:, 1]) - r < SUPPORT_RADIUS) & (x[:, 2] + r > 0)
-    return float((x[over, 2] + r[over]).max()) if over.any() else 0.0
+def _heap_tops(model, x: np.ndarray, active: np.ndarray, v: np.ndarray, edges: np.ndarray,
+               rising: float) -> np.ndarray:
+    """Per world: the top of the heap on the support (z + r of its highest active
+    sphere over the support; 0 if none), leaving out what the tube carries up (spheres in
+    the tube or at its rim, :func:`_in_tube` below ``edges[w]``, rising faster than
+    ``rising`` m/s: powder stuck to its wall, or a plug)."""
+    r = model.radius
+    edge = edges[model.world]
+    held = ((x[:, 2] + r > edge) & (np.hypot(x[:, 0], x[:, 1]) < TUBE_RADIUS + r)
+            & (v[:, 2] > rising))
+    over = (active & ~held & (np.hypot(x[:, 0], x[:, 1]) - r < SUPPORT_RADIUS)
+            & (x[:, 2] + r > 0))
+    top = np.maximum.reduceat(np.where(over, x[:, 2] + r, 0.0), model.world_start[:-1])
+    return np.maximum(top, 0.0)
 
 
 def run_heap_batch(parameter_sets, preset="tiny", seeds=0, *, device=None,
@@ -240,6 +251,11 @@ def run_heap_batch(parameter_sets, preset="tiny", seeds=0, *, device=None,
         v_all = sim.velocities() if np.any(phase == LIFT) else None
         act_all = sim.active()
         ke = common.kinetic_energy_per_particle(sim)
+        lifting = np.flatnonzero(phase == LIFT)
+        if lifting.size:  # the heaps' tops, for all lifting worlds at once
+            edges = np.full(nw, np.inf)
+            edges[lifting] = [sim.wall_origin(w, TUBE)[2] for w in lifting]
+            tops = _heap_tops(model, x_all, act_all, v_all, edges, 0.5 * v)
         for w in range(nw):
             sl = model.world_slice(w)
             act = act_all[sl]
@@ -254,12 +270,8 @@ def run_heap_batch(parameter_sets, preset="tiny", seeds=0, *, device=None,
                     phase[w] = LIFT
                     t_lift[w] = sim.time
                     lift_step[w] = step
-            elif phase[w] == LIFT:  # powder the tube carries up (wall adhesion, a
-                xs, rs = x_all[sl][act], model.radius[sl][act]  # plug) is not the heap
-                edge = sim.wall_origin(w, TUBE)[2]
-                held = _in_tube(xs, rs, edge) & (v_all[sl][act][:, 2] > 0.5 * v)
-                top = _heap_top(xs[~held], rs[~held])
-                if edge > top + preset.clearance:
+            elif phase[w] == LIFT:
+                if edges[w] > tops[w] + preset.clearance:
                     sim.set_wall(TUBE, world=w, velocity=[0.0, 0.0, 0.0])
                     phase[w] = SETTLE
                     t_clear[w] = sim.time
@@ -276,6 +288,8 @@ def run_heap_batch(parameter_sets, preset="tiny", seeds=0, *, device=None,
                 timed_out_in[w] = phase[w]
                 phase[w] = TIMEOUT
                 t_end[w] = sim.time
+            if phase[w] >= DONE:  # measured: the batch's steps go to the others
+                sim.retire_world(w)
         say(f"t = {sim.time:.3f} s: {int((phase >= SETTLE).sum())} cleared, "
             f"{int((phase == DONE).sum())} at rest, {int((phase == TIMEOUT).sum())} timed out "
             f"of {nw}")
