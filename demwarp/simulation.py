@@ -625,20 +625,25 @@ class Simulation:
         """Advance by ``duration`` seconds (rounded to whole steps)."""
         self.step(int(round(duration / self.dt)))
 
-    def retire_world(self, world: int):
-        """Stop simulating ``world``: its particles (and bodies) become inactive, keeping
-        the state they had, so that they cost no work and meet nothing from now on. A
-        batch whose worlds finish at different times spends its steps on those still
-        running; the other worlds are unaffected. Read the world before retiring it (its
-        particles then read as inactive, and it has no kinetic energy)."""
+    def retire_worlds(self, worlds):
+        """Stop simulating ``worlds`` (indices): their particles (and bodies) become
+        inactive, keeping the state they had, so that they cost no work and meet nothing
+        from now on. A batch whose worlds finish at different times spends its steps on
+        those still running; the other worlds are unaffected. Read a world before
+        retiring it (its particles then read as inactive, and it has no kinetic energy);
+        what its sink removed stays readable (:meth:`removed`)."""
         m = self.model
-        sl = m.world_slice(world)
+        worlds = [int(w) for w in np.atleast_1d(worlds)]
+        if not worlds:
+            return
         active = self.state.active.numpy()
-        active[sl] = 0
+        for w in worlds:
+            active[m.world_slice(w)] = 0
         self.state.active.assign(active)
         if m.clumped:
             body_active = self.state.body_active.numpy()
-            body_active[m.world_body_start[world]:m.world_body_start[world + 1]] = 0
+            for w in worlds:
+                body_active[m.world_body_start[w]:m.world_body_start[w + 1]] = 0
             self.state.body_active.assign(body_active)
 
     def wall_origin(self, world: int, k: int) -> np.ndarray:

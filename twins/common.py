@@ -39,8 +39,10 @@ import math
 import sys
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
+import warp as wp
 
 from demwarp import clumps
 from demwarp.materials import (BODY_PARAMETERS, EXTENSIONS, WALL_PARAMETERS, BodyForces,
@@ -589,6 +591,65 @@ def surface_height(positions, radii, *, tube_radius: float, cell: float,
         np.maximum.at(top, (g_id[ok], ix[ok] * 2 * m + iy[ok]), p[ok, 2] + r[ok])
     h = top[:, inside].mean(axis=1)
     return float(h[0]) if single else h
+
+
+
+@wp.kernel
+def _cell_tops(x: wp.array(dtype=Any), radius: wp.array(dtype=wp.float64),
+               active: wp.array(dtype=int), world_start: wp.array(dtype=int),
+               cell: wp.float64, m: int, top: wp.array2d(dtype=wp.float64),
+               count: wp.array(dtype=int)):
+    # one thread per world, over its own particles in order: no atomics
+    w = wp.tid()
+    side = 2 * m
+    for c in range(side * side):
+        top[w, c] = wp.float64(0.0)
+    n = int(0)
+    for p in range(world_start[w], world_start[w + 1]):
+        if active[p] == 0:
+            continue
+        n += 1
+        z = wp.float64(x[p][2])
+        if z <= wp.float64(0.0):
+            continue
+        ix = int(wp.floor(wp.float64(x[p][0]) / cell)) + m
+        iy = int(wp.floor(wp.float64(x[p][1]) / cell)) + m
+        if ix >= 0 and ix < side and iy >= 0 and iy < side:
+            h = z + radius[p]
+            if h > top[w, ix * side + iy]:
+                top[w, ix * side + iy] = h
+    count[w] = n
+
+
+class SurfaceProbe:
+    """:func:`surface_height` of every world's bed (its active spheres above z = 0, in a
+    tube on the world's axis) and its count of active particles, for all worlds of a
+    :class:`demwarp.simulation.Simulation` at once: the cells' tops are found on the
+    simulation's device, only they come back (the same values as the host function's)."""
+
+    def __init__(self, sim, *, tube_radius: float, cell: float):
+        self.sim = sim
+        nw = sim.model.n_worlds
+        self.m = int(math.ceil(tube_radius / cell))
+        self.cell = float(cell)
+        g = (np.arange(-self.m, self.m) + 0.5) * cell
+        cx, cy = np.meshgrid(g, g, indexing="ij")
+        self.inside = (np.hypot(cx, cy) <= tube_radius).ravel()
+        dev = sim.device
+        self._radius = wp.array(np.asarray(sim.model.radius, np.float64), dtype=wp.float64,
+                                device=dev)
+        self._start = wp.array(np.asarray(sim.model.world_start, np.int32), dtype=int,
+                               device=dev)
+        self._top = wp.zeros((nw, (2 * self.m) ** 2), dtype=wp.float64, device=dev)
+        self._count = wp.zeros(nw, dtype=int, device=dev)
+
+    def read(self) -> tuple[np.ndarray, np.ndarray]:
+        """(surface height of each world [m], active particles of each world)."""
+        st = self.sim.state
+        wp.launch(_cell_tops, dim=self.sim.model.n_worlds, device=self.sim.device,
+                  inputs=[st.x, self._radius, st.active, self._start, wp.float64(self.cell),
+                          self.m, self._top, self._count])
+        return self._top.numpy()[:, self.inside].mean(axis=1), self._count.numpy()
 
 
 # ----------------------------------------------------------------------------------

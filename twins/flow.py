@@ -260,12 +260,7 @@ def run_flow_batch(parameter_sets, preset="tiny", seeds=0, *, orifices=None, dev
     say = progress or (lambda msg: None)
     cell = preset.sizes.mean()
 
-    def surfaces():
-        x_all, act_all = sim.positions(), sim.active()
-        keep = act_all & (x_all[:, 2] > 0)
-        h = common.surface_height(x_all[keep], model.radius[keep], tube_radius=TUBE_RADIUS,
-                             cell=cell, groups=model.world[keep], n_groups=nw)
-        return h, np.bincount(model.world[act_all], minlength=nw)
+    surfaces = common.SurfaceProbe(sim, tube_radius=TUBE_RADIUS, cell=cell).read
 
     # Every world runs its own procedure (pour and settle, open, record), on one clock of
     # samples every ``sample`` steps; rest is checked every ``check_s``.  A world never
@@ -313,6 +308,7 @@ def run_flow_batch(parameter_sets, preset="tiny", seeds=0, *, orifices=None, dev
             if step - open_step[w] >= record_steps or quiet:
                 phase[w] = DONE  # record over, or nothing discharged for a window
                 end_step[w] = step
+        sim.retire_worlds(np.flatnonzero((phase == DONE) & (end_step == step)))
         if n % k_check == 0 and np.any(phase == FILL):
             ke = common.kinetic_energy_per_particle(sim)
             for w in np.flatnonzero(phase == FILL):

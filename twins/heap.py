@@ -226,6 +226,7 @@ def run_heap_batch(parameter_sets, preset="tiny", seeds=0, *, device=None,
     # result in any batch.
     FILL, LIFT, SETTLE, DONE, TIMEOUT = range(5)
     phase = np.full(nw, FILL)
+    retired = np.zeros(nw, bool)
     fill_rest = np.zeros(nw, bool)
     t_fill = np.full(nw, np.nan)
     t_lift = np.full(nw, np.nan)
@@ -288,8 +289,9 @@ def run_heap_batch(parameter_sets, preset="tiny", seeds=0, *, device=None,
                 timed_out_in[w] = phase[w]
                 phase[w] = TIMEOUT
                 t_end[w] = sim.time
-            if phase[w] >= DONE:  # measured: the batch's steps go to the others
-                sim.retire_world(w)
+        # the measured worlds: the batch's steps go to the others
+        sim.retire_worlds(np.flatnonzero((phase >= DONE) & ~retired))
+        retired |= phase >= DONE
         say(f"t = {sim.time:.3f} s: {int((phase >= SETTLE).sum())} cleared, "
             f"{int((phase == DONE).sum())} at rest, {int((phase == TIMEOUT).sum())} timed out "
             f"of {nw}")
