@@ -23,6 +23,7 @@ import logging
 import os
 import platform
 import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -246,6 +247,9 @@ def run_batch(twin: str, preset: str, idx, X, names, seeds, conditions: dict,
     ds = _records_to_dataset(records, idx, X, names, seeds, model, conditions)
     dev = next((str(r["device"]) for r in records if r.get("device")), str(device))
     ds.attrs.update(device=dev, wall_time_s=time.perf_counter() - t0)
+    peak = _peak_memory(resolve_device(device))
+    if peak is not None:  # the process's high-water mark so far
+        ds.attrs["peak_memory_bytes"] = peak
     return ds
 
 
@@ -260,6 +264,33 @@ def default_batch_size(device: str | None) -> int:
     if device == PER_WORKER_GPU:
         return 256
     return 256 if resolve_device(device).is_cuda else 16
+
+
+PROBE_SAMPLES = 16
+"""On a GPU without ``batch_size``, the first batch's size: its memory sets the others'."""
+
+
+def memory_batch_size(probe_samples: int, probe_peak_bytes: int, card_bytes: int, *,
+                      fraction: float = 0.6, lo: int = PROBE_SAMPLES, hi: int = 1024) -> int:
+    """Samples per batch that fill ``fraction`` of a card's memory, from a batch of
+    ``probe_samples`` that peaked at ``probe_peak_bytes`` (taken as proportional: the
+    fixed part makes it an underestimate), within [lo, hi]. ``hi`` keeps a batch short
+    enough that an interrupted run loses little (a batch is the unit of resumption)."""
+    if probe_samples < 1 or probe_peak_bytes <= 0 or card_bytes <= 0:
+        raise ValueError(f"memory_batch_size needs positive sizes, got {probe_samples!r} "
+                         f"samples, {probe_peak_bytes!r} and {card_bytes!r} bytes")
+    per_sample = probe_peak_bytes / probe_samples
+    return int(min(hi, max(lo, fraction * card_bytes // per_sample)))
+
+
+def _peak_memory(device) -> int | None:
+    """The device's memory-pool high-water mark [bytes] (None on a CPU or without a pool)."""
+    import warp as wp
+
+    dev = wp.get_device(device)
+    if not dev.is_cuda or not wp.is_mempool_enabled(dev):
+        return None
+    return int(wp.get_mempool_used_mem_high(dev))
 
 
 MANIFEST = "run.json"
@@ -368,13 +399,19 @@ def run_study(spec: StudySpec, out_dir, *, preset: str | None = None, device: st
     is refused, naming what differs.  Finished samples are kept by index, so a rerun
     with another ``batch_size`` or ``limit`` computes only the samples not yet done.
     ``results.nc`` holds every sample of the design, with status ``not run`` for those
-    beyond ``limit``."""
+    beyond ``limit``.  Without ``batch_size``, a batch is 16 samples on a CPU; on one GPU
+    in this process the first batch is :data:`PROBE_SAMPLES` and its memory peak sets
+    the others' size (:func:`memory_batch_size`: 60 % of the card, at most 1024)."""
     out = Path(out_dir)
     preset = preset or spec.preset
     check_study(spec, preset, limit=limit, batch_size=batch_size)
     if device != PER_WORKER_GPU:
         resolve_device(device)
     size = int(default_batch_size(device) if batch_size is None else batch_size)
+    # one GPU in this process, no size given: a small first batch, then batches that
+    # fill the card's memory (measured by that first batch)
+    probe = (batch_size is None and scheduler is None and device != PER_WORKER_GPU
+             and resolve_device(device).is_cuda)
     X_all, names, seeds_all = sample_table(spec)
     manifest = _manifest(spec, preset, X_all, names, seeds_all)
     if out.exists() and not out.is_dir():
@@ -388,7 +425,11 @@ def run_study(spec: StudySpec, out_dir, *, preset: str | None = None, device: st
     (out / "study.toml").write_text(spec.to_toml())
     done = _finished_samples(sorted((out / "batches").glob("*.nc")))
     missing = [i for i in range(n) if i not in done]
-    chunks = [missing[k:k + size] for k in range(0, len(missing), size)]
+    if probe and len(missing) > PROBE_SAMPLES:
+        chunks = [missing[:PROBE_SAMPLES], missing[PROBE_SAMPLES:]]  # the rest: re-cut
+    else:
+        chunks = [missing[k:k + size] for k in range(0, len(missing), size)]
+        probe = False
     conditions = dict(spec.conditions)
 
     def args_of(chunk):
@@ -407,6 +448,20 @@ def run_study(spec: StudySpec, out_dir, *, preset: str | None = None, device: st
 
     try:
         if scheduler is None:
+            if probe:
+                first = run_batch(*args_of(chunks[0]))
+                keep(first, chunks[0])
+                import warp as wp
+
+                card = wp.get_device(resolve_device(device)).total_memory
+                peak = first.attrs.get("peak_memory_bytes")
+                if peak:
+                    size = memory_batch_size(len(chunks[0]), int(peak), int(card))
+                if progress:
+                    print(f"batches of {size} samples: the first batch of {len(chunks[0])} "
+                          f"peaked at {peak} bytes of the card's {card}", file=sys.stderr)
+                rest = chunks[1]
+                chunks = [rest[k:k + size] for k in range(0, len(rest), size)]
             for chunk in chunks:
                 keep(run_batch(*args_of(chunk)), chunk)
         else:

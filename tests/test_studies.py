@@ -370,3 +370,17 @@ def test_recurring_design_points_take_seeds_of_their_own():
     # a design without recurring points keeps its seeds
     grid = designs.jenkins2024("heap", "tiny")
     assert set(runner.sample_table(grid)[2]) == set(grid.seeds)
+
+
+def test_memory_batch_size_fills_the_card():
+    from studies.runner import memory_batch_size
+
+    # 16 samples peaked at 1 GB: 80 GB at 60 % holds 768 such samples
+    assert memory_batch_size(16, 10**9, 80 * 10**9) == 768
+    assert memory_batch_size(16, 10**9, 80 * 10**9, fraction=0.3) == 384
+    # bounded below by the probe and above by ``hi``
+    assert memory_batch_size(16, 40 * 10**9, 80 * 10**9) == 19
+    assert memory_batch_size(16, 70 * 10**9, 80 * 10**9) == 16
+    assert memory_batch_size(16, 10**6, 80 * 10**9) == 1024  # short enough to resume
+    with pytest.raises(ValueError, match="positive"):
+        memory_batch_size(16, 0, 80 * 10**9)
