@@ -259,3 +259,18 @@ def test_block_drift():
     assert not drum.block_drift_ok(steady[:7], 4, 1.0)  # too few values
     assert not drum.block_drift_ok(np.r_[steady[:7], np.nan], 4, 1.0)
     assert drum.block_drift_ok(0.01 * (1 + 0.01 * rng.normal(size=8)), 4, 0.05, relative=True)
+
+
+def test_wall_adhesion_is_measured_not_nan():
+    """Powder stuck to the whole drum wall (wall cohesion 4e4 J/m^3) hides the ends of
+    the surface in the crop, so the dynamic angle is NaN; the drum still reports what a
+    camera sees: the coated ring (wall coverage near 1, against about half without
+    adhesion) and the raised bed's centre-of-mass angle."""
+    sets = [dict(mu_r=0.1, mu_s=0.5, restitution=0.5, ced=0.0, wall_ced=w) for w in (0.0, 4e4)]
+    base, coated = (r["results"][0] for r in
+                    drum.run_drum_batch(sets, rpm=(40.0,), preset="tiny", seeds=[0, 0],
+                                        device="cpu"))
+    assert base["wall_coverage"] < 0.6
+    assert coated["wall_coverage"] > 0.8
+    assert np.isfinite(coated["bed_angle_deg"])
+    assert coated["bed_angle_deg"] > base["bed_angle_deg"] + 5.0

@@ -670,3 +670,16 @@ def test_device_drum_camera_matches_the_host_images(precision):
         assert np.array_equal(cam.images()[w], ref)
         assert np.array_equal(cam.interfaces(0.1)[w], measure.interface(ref, 0.1),
                               equal_nan=True)
+
+
+def test_wall_coverage_of_a_half_bed_and_of_a_coated_wall():
+    n = 200
+    x = measure.interface_x(n)
+    rr = np.hypot(x[None, :], x[:, None])
+    drum = rr <= n / 2
+    half = drum & (np.arange(n)[:, None] >= n / 2)  # the lower half filled
+    assert measure.wall_coverage(half, crop=0.1) == pytest.approx(0.5, abs=0.01)
+    coat = half | (drum & (rr > 0.93 * n / 2))  # and a coat all round the wall
+    assert measure.wall_coverage(np.stack([coat, coat]), crop=0.1) > 0.8
+    with pytest.raises(ValueError, match="square"):
+        measure.wall_coverage(np.zeros((3, 4), bool))

@@ -51,7 +51,12 @@ LEFT, as in the real images and in the convention of :mod:`twins.measure`
    averaged interface, the cohesive index in the Granutools convention (px of an 800 px
    drum; ``cohesive_index``) and in mm, the cubic fit ``y = a x^3 + b x^2 + c x + d`` in px
    from the drum axis (``cubic_a`` ... ``cubic_d``, RMS ``cubic_rmse_px``) and the same in
-   mm.
+   mm. Two measures a camera also gives whatever the surface does: ``bed_angle_deg``,
+   the bed's centre-of-mass angle about the axis, and ``wall_coverage``
+   (:func:`twins.measure.wall_coverage`), the powder fraction of the cropped outer ring:
+   0.5-0.6 when the powder lies in the bed, near 1 when it sticks to the whole wall (wall
+   adhesion; then the crop hides the surface's ends and the angle is NaN, while these
+   two still measure the state).
 
 Presets (:data:`PRESETS`; geometry, 50 mL fill and procedure are the same for all)
 ---------------------------------------------------------------------------------
@@ -365,6 +370,7 @@ RESULT_UNITS = {
     "cubic_b_per_mm": "mm-1", "cubic_d_mm": "mm", "cubic_rmse_mm": "mm",
     "image_times_s": "s", "x_px": "px", "interface_avg_px": "px", "interfaces_px": "px",
     "bed_centroid_x_mm": "mm", "bed_angle_deg": "deg", "energy_J_kg": "J kg-1",
+    "wall_coverage": "1",
 }
 FILL_UNITS = {"level_m": "m", "volume_m3": "m3", "bulk_density_kg_m3": "kg m-3",
               "packing_fraction": "1", "settle_s": "s"}
@@ -624,6 +630,7 @@ def _result(rpm, images, interfaces, times, centroid, steady, steady_at, hist_w,
         "cubic_d_mm": m["cubic_d_mm"], "cubic_rmse_mm": m["cubic_rms_mm"],
         "n_images": m["n_images"], "px": m["px"], "mm_per_px": m["mm_per_px"],
         "image_times_s": list(times),
+        "wall_coverage": measure.wall_coverage(np.stack(images), crop=CROP),
         "bed_centroid_x_mm": float(np.mean([c[0] for c in centroid])) * 1e3,
         "bed_angle_deg": float(np.mean([c[1] for c in centroid])),
         "x_px": m["x_px"], "interface_avg_px": m["interface_avg_px"],
@@ -871,7 +878,8 @@ def cli(argv) -> int:
 # The twin protocol
 # ----------------------------------------------------------------------------------
 MEASURES = ("dynamic_angle_deg", "cohesive_index", "cohesive_index_mm", "cubic_a",
-            "cubic_b", "cubic_c", "cubic_d", "cubic_rmse_px", "spinup_s")
+            "cubic_b", "cubic_c", "cubic_d", "cubic_rmse_px", "spinup_s", "bed_angle_deg",
+            "wall_coverage")
 """The per-speed measures a study dataset keeps."""
 
 

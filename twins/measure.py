@@ -133,6 +133,7 @@ __all__ = [
     "cubic_fit",
     "measure_drum",
     "measure_interfaces",
+    "wall_coverage",
     "DrumCamera",
     "heap_silhouette",
     "silhouette_profile",
@@ -586,6 +587,25 @@ def measure_drum(images, diameter_m=0.084, crop=0.10, chord=0.2, rotation="clock
             raise ValueError(f"images[{k}] has shape {np.shape(im)}, images[0] has {shape}")
     ifs = np.stack([interface(_bool_image(f"images[{k}]", im), crop) for k, im in enumerate(images)])
     return measure_interfaces(ifs, diameter_m=diameter_m, chord=chord, rotation=rotation)
+
+
+def wall_coverage(images, crop=0.10) -> float:
+    """Fraction of the drum's outer ring (between the crop circle, radius
+    ``(1 - crop) n / 2``, and the wall) that is powder, averaged over the bool images:
+    about the filled fraction of the circumference (0.5 to 0.6 at half fill) when the
+    powder only lies in the bed, near 1 when it sticks to the whole wall (wall adhesion),
+    where the crop leaves no interface to read."""
+    imgs = np.asarray(images, bool)
+    if imgs.ndim == 2:
+        imgs = imgs[None]
+    if imgs.ndim != 3 or imgs.shape[1] != imgs.shape[2] or imgs.shape[0] == 0:
+        raise ValueError(f"images must be square bool images (k, n, n), got shape {imgs.shape}")
+    c = _fraction("crop", crop, 0.0, 1.0)
+    n = imgs.shape[1]
+    x = interface_x(n)
+    rr = np.hypot(x[None, :], x[:, None])
+    ring = (rr > (1.0 - c) * n / 2.0) & (rr <= n / 2.0)
+    return float(imgs[:, ring].mean())
 
 
 def measure_interfaces(interfaces, diameter_m=0.084, chord=0.2, rotation="clockwise") -> dict:
