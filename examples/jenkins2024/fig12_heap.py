@@ -22,10 +22,10 @@ import time
 
 import numpy as np
 
+from compare import FIG12 as PAPER  # (mu_s, mu_r) -> the paper's angle [deg]
+
 from twins import heap
 
-# (mu_s, mu_r) -> the paper's angle [deg], read from its text on Fig. 12
-PAPER = {(1.0, 0.01): 18.8, (1.0, 0.2): 35.9, (0.2, 0.01): 6.5, (0.2, 0.2): 18.8}
 SETS = [(1.0, 0.01), (1.0, 0.05), (1.0, 0.1), (1.0, 0.2), (0.2, 0.01), (0.2, 0.2)]
 MEASURES = ("angle_of_repose_deg", "angle_of_repose_flank_deg", "heap_height_mm", "heap_mass_g")
 

@@ -1,0 +1,150 @@
+"""demwarp's first-order indices of the jenkins2024 study against the reference's.
+
+    python examples/jenkins2024/compare.py DIR [--heap-results RESULTS.nc]
+
+``DIR`` holds ``heap-sensitivity.nc``, ``drum-sensitivity.nc`` and ``flow-sensitivity.nc``
+(``demwarp study analyze`` of each twin's run, copied under those names; a missing twin
+is skipped). Prints one row per (figure, measure, speed, parameter): the paper's index as
+read from its text (Jenkins et al., Powder Technology 2024, Section 5), demwarp's S with
+its 95 % bootstrap interval (S +- S_conf), the difference, and whether the paper's value
+lies outside the interval. ``compare(DIR)`` returns the rows as dicts.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from pathlib import Path
+
+import xarray as xr
+
+# (figure, twin, measure, rpm or None, term, paper's first-order index); "about" values
+# of the text are taken as given (e.g. "about 0" as 0.0)
+PAPER = [
+    ("Fig. 7", "heap", "angle_of_repose_deg", None, "mu_r", 0.44),
+    ("Fig. 7", "heap", "angle_of_repose_deg", None, "ced", 0.44),
+    ("Fig. 7", "heap", "angle_of_repose_deg", None, "mu_s", 0.07),
+    ("Fig. 7", "heap", "angle_of_repose_deg", None, "restitution", 0.0),
+    ("Fig. 7", "drum", "dynamic_angle_deg", 30.0, "mu_r", 0.47),
+    ("Fig. 7", "drum", "dynamic_angle_deg", 30.0, "ced", 0.19),
+    ("Fig. 7", "drum", "dynamic_angle_deg", 30.0, "mu_s", 0.14),
+    ("Fig. 7", "drum", "dynamic_angle_deg", 30.0, "restitution", 0.02),
+    ("Fig. 7", "drum", "cohesive_index", 30.0, "ced", 0.47),
+    ("Fig. 7", "drum", "cohesive_index", 30.0, "mu_r", 0.26),
+    ("Fig. 7", "drum", "cohesive_index", 30.0, "restitution", 0.02),
+    ("Fig. 7", "drum", "cohesive_index", 30.0, "mu_s", 0.0),
+    ("Fig. 7", "drum", "cubic_a", 30.0, "restitution", 0.05),
+    ("Fig. 7", "flow", "beverloo_C", None, "ced", 0.41),
+    ("Fig. 7", "flow", "beverloo_C", None, "mu_r", 0.31),
+    ("Fig. 7", "flow", "beverloo_C", None, "mu_s", 0.025),
+    ("Fig. 7", "flow", "beverloo_C", None, "restitution", 0.04),
+    ("Fig. 8", "drum", "cohesive_index", 10.0, "mu_r", 0.23),
+    ("Fig. 8", "drum", "cohesive_index", 50.0, "mu_r", 0.34),
+    ("Fig. 8", "drum", "cohesive_index", 50.0, "restitution", 0.04),
+    ("Fig. 9", "drum", "dynamic_angle_deg", 10.0, "mu_s", 0.12),
+    ("Fig. 9", "drum", "dynamic_angle_deg", 50.0, "mu_s", 0.26),
+    ("Fig. 9", "drum", "dynamic_angle_deg", 10.0, "mu_r", 0.51),
+    ("Fig. 9", "drum", "dynamic_angle_deg", 50.0, "mu_r", 0.30),
+    ("Sec. 5.6.6", "drum", "cubic_a", 10.0, "restitution", 0.11),
+]
+# (mu_s, mu_r) -> heap angle [deg] at CoR 0.5, CED 2e4 (Fig. 12, as read from the text)
+FIG12 = {(1.0, 0.01): 18.8, (1.0, 0.2): 35.9, (0.2, 0.01): 6.5, (0.2, 0.2): 18.8}
+FILES = {"heap": "heap-sensitivity.nc", "drum": "drum-sensitivity.nc",
+         "flow": "flow-sensitivity.nc"}
+
+
+def _index(sens: xr.Dataset, measure: str, term: str, rpm):
+    sel = dict(measure=measure, term=term)
+    if rpm is not None:
+        sel["rpm"] = rpm
+    return float(sens["S"].sel(sel)), float(sens["S_conf"].sel(sel))
+
+
+def compare(directory) -> list[dict]:
+    """The rows of the comparison (see the module docstring) for the twins found."""
+    d = Path(directory)
+    rows = []
+    opened = {t: xr.open_dataset(d / f).load() for t, f in FILES.items() if (d / f).exists()}
+    if not opened:
+        raise ValueError(f"none of {sorted(FILES.values())} is in {d}")
+    for fig, twin, measure, rpm, term, paper in PAPER:
+        sens = opened.get(twin)
+        if sens is None:
+            continue
+        if measure not in sens["measure"].values:
+            rows.append(dict(figure=fig, twin=twin, measure=measure, rpm=rpm, term=term,
+                             paper=paper, S=math.nan, conf=math.nan, diff=math.nan,
+                             outside=None))
+            continue
+        s, c = _index(sens, measure, term, rpm)
+        rows.append(dict(figure=fig, twin=twin, measure=measure, rpm=rpm, term=term,
+                         paper=paper, S=s, conf=c, diff=s - paper,
+                         outside=bool(abs(s - paper) > c)))
+    return rows
+
+
+def fig12_table(results_nc) -> list[dict]:
+    """The heap angles of the grid at the Fig. 12 conditions (CoR 0.5, CED 2e4) against
+    mu_r, at mu_s 1.0 and 0.2: both angle definitions beside the paper's values."""
+    ds = xr.open_dataset(results_nc).load()
+    ok = ds["status"].astype(str) == "ok"
+    rows = []
+    for mu_s in (1.0, 0.2):
+        for mu_r in sorted(set(ds["mu_r"].values.tolist())):
+            if mu_r > 0.2:
+                continue
+            sel = (ok & (ds["restitution"] == 0.5) & (ds["ced"] == 2.0e4)
+                   & (ds["mu_s"] == mu_s) & (ds["mu_r"] == mu_r)).values
+            row = dict(mu_s=mu_s, mu_r=mu_r, paper=FIG12.get((mu_s, mu_r)))
+            for key in ("angle_of_repose_deg", "angle_of_repose_flank_deg"):
+                v = ds[key].values[sel] if key in ds else []
+                row[key] = float(v[0]) if len(v) else math.nan
+            rows.append(row)
+    return rows
+
+
+def markdown(rows) -> str:
+    out = ["| figure | measure | rpm | parameter | paper | demwarp S (95 %) | difference | "
+           "paper outside the interval |", "|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        rpm = "" if r["rpm"] is None else f"{r['rpm']:g}"
+        got = "not measured" if math.isnan(r["S"]) else f"{r['S']:.3f} +- {r['conf']:.3f}"
+        diff = "" if math.isnan(r["diff"]) else f"{r['diff']:+.3f}"
+        flag = "" if r["outside"] is None else ("yes" if r["outside"] else "no")
+        out.append(f"| {r['figure']} | {r['measure']} | {rpm} | {r['term']} | {r['paper']:g} "
+                   f"| {got} | {diff} | {flag} |")
+    return "\n".join(out)
+
+
+def fig12_markdown(rows) -> str:
+    out = ["| mu_s | mu_r | paper (deg) | equal-area triangle (deg) | flank fit (deg) |",
+           "|---|---|---|---|---|"]
+    for r in rows:
+        paper = "" if r["paper"] is None else f"{r['paper']:g}"
+        out.append(f"| {r['mu_s']:g} | {r['mu_r']:g} | {paper} | "
+                   f"{r['angle_of_repose_deg']:.1f} | {r['angle_of_repose_flank_deg']:.1f} |")
+    return "\n".join(out)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("dir")
+    p.add_argument("--heap-results", default=None, metavar="RESULTS.nc",
+                   help="also the Fig. 12 angles from the heap study's results.nc")
+    a = p.parse_args(argv)
+    try:
+        rows = compare(a.dir)
+        fig12 = fig12_table(a.heap_results) if a.heap_results else None
+    except (ValueError, OSError, KeyError) as e:
+        print(f"compare.py: {e}", file=sys.stderr)
+        return 2
+    print(markdown(rows))
+    if fig12 is not None:
+        print()
+        print(fig12_markdown(fig12))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
