@@ -409,11 +409,12 @@ def _build(S):
                     b = cell_bucket(c, mask)
                     for s in range(wp.min(bucket_count[b], bucket_size)):
                         j = bucket_items[b * bucket_size + s]
-                        # a bucket may hold other cells (hash collisions): keep only
-                        # this cell's particles, so that none is counted twice
-                        if (body[j] != bi and world[j] == wid
-                                and grid_cell(packed[j], inv_cell) == c):
-                            if wp.length(pos_i - x[j]) < ri + radius[j] + skin:
+                        # in range first (most candidates are not); a bucket may hold
+                        # other cells (hash collisions): keep only this cell's
+                        # particles, so that none is counted twice
+                        if wp.length(pos_i - x[j]) < ri + radius[j] + skin:
+                            if (body[j] != bi and world[j] == wid
+                                    and grid_cell(packed[j], inv_cell) == c):
                                 if cnt < capacity:
                                     new_index[cnt * slot_stride + base] = j
                                 cnt += 1
