@@ -565,6 +565,16 @@ def pour_tube(counts, sizes: SizeDistribution, material: Material, laws, seeds, 
     return sim, rest
 
 
+def _tube_cells(tube_radius: float, cell: float) -> tuple[int, np.ndarray]:
+    """The square cells of :func:`surface_height`: m (2m x 2m cells of side ``cell``
+    around the axis) and which of them have their centre inside the tube (flat, row-major
+    in x then y)."""
+    m = int(math.ceil(tube_radius / cell))
+    g = (np.arange(-m, m) + 0.5) * cell
+    cx, cy = np.meshgrid(g, g, indexing="ij")
+    return m, (np.hypot(cx, cy) <= tube_radius).ravel()
+
+
 def surface_height(positions, radii, *, tube_radius: float, cell: float,
                    center_xy=(0.0, 0.0), groups=None, n_groups: int | None = None):
     """Mean height [m] of a granular bed's top surface in a vertical tube: the cross-
@@ -579,10 +589,7 @@ def surface_height(positions, radii, *, tube_radius: float, cell: float,
     single = groups is None
     g_id = np.zeros(len(r), int) if single else np.asarray(groups, int).reshape(-1)
     ng = 1 if single else int(n_groups if n_groups is not None else (g_id.max(initial=-1) + 1))
-    m = int(math.ceil(tube_radius / cell))
-    g = (np.arange(-m, m) + 0.5) * cell
-    cx, cy = np.meshgrid(g, g, indexing="ij")
-    inside = (np.hypot(cx, cy) <= tube_radius).ravel()
+    m, inside = _tube_cells(tube_radius, cell)
     top = np.zeros((ng, (2 * m) ** 2))
     if len(r):
         ix = np.floor((p[:, 0] - center_xy[0]) / cell).astype(int) + m
@@ -591,7 +598,6 @@ def surface_height(positions, radii, *, tube_radius: float, cell: float,
         np.maximum.at(top, (g_id[ok], ix[ok] * 2 * m + iy[ok]), p[ok, 2] + r[ok])
     h = top[:, inside].mean(axis=1)
     return float(h[0]) if single else h
-
 
 
 @wp.kernel
@@ -630,11 +636,8 @@ class SurfaceProbe:
     def __init__(self, sim, *, tube_radius: float, cell: float):
         self.sim = sim
         nw = sim.model.n_worlds
-        self.m = int(math.ceil(tube_radius / cell))
+        self.m, self.inside = _tube_cells(tube_radius, cell)
         self.cell = float(cell)
-        g = (np.arange(-self.m, self.m) + 0.5) * cell
-        cx, cy = np.meshgrid(g, g, indexing="ij")
-        self.inside = (np.hypot(cx, cy) <= tube_radius).ravel()
         dev = sim.device
         self._radius = wp.array(np.asarray(sim.model.radius, np.float64), dtype=wp.float64,
                                 device=dev)

@@ -414,8 +414,12 @@ def bed_angle_deg(positions, radii) -> float:
     positive towards the left (x < 0): how far the drum has carried the bed up."""
     x = np.asarray(positions, float)
     w = np.asarray(radii, float) ** 3
-    cx, cz = np.average(x[:, 0], weights=w), np.average(x[:, 2], weights=w)
-    return float(np.degrees(np.arctan2(-cx, -cz)))
+    return float(_centroid_angle(np.average(x[:, 0], weights=w), np.average(x[:, 2], weights=w)))
+
+
+def _centroid_angle(cx, cz):
+    """:func:`bed_angle_deg` of a centroid (x, z) [m] (arrays too)."""
+    return np.degrees(np.arctan2(-cx, -cz))
 
 
 # ----------------------------------------------------------------------------------
@@ -539,7 +543,7 @@ def _bed_angles(sim) -> tuple:
         total = np.add.reduceat(w, starts)
         cx = np.add.reduceat(w * x[:, 0], starts) / total
         cz = np.add.reduceat(w * x[:, 2], starts) / total
-    return cx, np.degrees(np.arctan2(-cx, -cz))
+    return cx, _centroid_angle(cx, cz)
 
 
 def _frame_angles(sim, cam: _Camera) -> tuple:

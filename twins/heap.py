@@ -164,8 +164,9 @@ def build_heap_model(parameter_sets, preset: HeapPreset, seeds):
     return b.finalize(), np.array(masses)
 
 
-def _in_tube(x: np.ndarray, r: np.ndarray, edge: float) -> np.ndarray:
-    """Spheres in the tube or at its rim: reaching above its bottom edge at ``edge``."""
+def _in_tube(x: np.ndarray, r: np.ndarray, edge) -> np.ndarray:
+    """Spheres in the tube or at its rim: reaching above its bottom edge at ``edge`` (a
+    height, or one per sphere)."""
     return (x[:, 2] + r > edge) & (np.hypot(x[:, 0], x[:, 1]) < TUBE_RADIUS + r)
 
 
@@ -176,9 +177,7 @@ def _heap_tops(model, x: np.ndarray, active: np.ndarray, v: np.ndarray, edges: n
     the tube or at its rim, :func:`_in_tube` below ``edges[w]``, rising faster than
     ``rising`` m/s: powder stuck to its wall, or a plug)."""
     r = model.radius
-    edge = edges[model.world]
-    held = ((x[:, 2] + r > edge) & (np.hypot(x[:, 0], x[:, 1]) < TUBE_RADIUS + r)
-            & (v[:, 2] > rising))
+    held = _in_tube(x, r, edges[model.world]) & (v[:, 2] > rising)
     over = (active & ~held & (np.hypot(x[:, 0], x[:, 1]) - r < SUPPORT_RADIUS)
             & (x[:, 2] + r > 0))
     top = np.maximum.reduceat(np.where(over, x[:, 2] + r, 0.0), model.world_start[:-1])

@@ -688,9 +688,7 @@ def _count_frame(mark: wp.array3d(dtype=int), stamp: int, count: wp.array3d(dtyp
 @wp.kernel
 def _threshold_counts(count: wp.array3d(dtype=int), need: int, image: wp.array3d(dtype=wp.uint8)):
     w, i, j = wp.tid()
-    image[w, i, j] = wp.uint8(0)
-    if count[w, i, j] >= need:
-        image[w, i, j] = wp.uint8(1)
+    image[w, i, j] = wp.uint8(wp.where(count[w, i, j] >= need, 1, 0))
 
 
 @wp.kernel
