@@ -131,7 +131,9 @@ class Parameter:
     ``default`` (None: the null value), ``search`` (default bounds of a design or a
     calibration; None: the range), ``tied_to`` (a particle-wall parameter: the
     particle-particle parameter whose value it takes when it is not given, the base
-    model's tie; its ``null`` is None).
+    model's tie; its ``null`` is None), ``size_exponent`` (coarse graining: the value
+    for particles k times larger that keeps the bulk behaviour is value * k**exponent,
+    :func:`coarse_grained`).
     """
 
     name: str
@@ -143,6 +145,7 @@ class Parameter:
     search: tuple | None = None
     low_open: bool = False
     tied_to: str | None = None
+    size_exponent: float = 0.0
 
     def __post_init__(self):
         if self.default is None:
@@ -205,12 +208,14 @@ PARAMETERS = {p.name: p for p in (
     Parameter("restitution_slope", "s m-1", 0.0, (0.0, None),
               "velocity-dependent restitution e / (1 + s v_n), v_n the normal speed", search=(0.0, 5.0)),
     Parameter("air_drag", "1", 0.0, (0.0, None),
-              "interstitial air drag, a multiple of still air's at 20 C", search=(0.0, 200.0)),
+              "interstitial air drag, a multiple of still air's at 20 C", search=(0.0, 200.0),
+              size_exponent=2.0),
     Parameter("surface_energy", "J m-2", 0.0, (0.0, None),
               "JKR surface energy gamma between particles (pull-off 1.5 pi gamma R*)",
-              search=(0.0, 0.05)),
+              search=(0.0, 0.05), size_exponent=1.0),
     Parameter("wall_surface_energy", "J m-2", 0.0, (0.0, None),
-              "JKR surface energy gamma between particles and walls", search=(0.0, 0.05)),
+              "JKR surface energy gamma between particles and walls", search=(0.0, 0.05),
+              size_exponent=1.0),
     Parameter("wall_restitution", "1", None, (0.0, 1.0),
               "particle-wall coefficient of restitution", search=(0.1, 0.9), low_open=True,
               tied_to="restitution"),
@@ -223,6 +228,51 @@ PARAMETERS = {p.name: p for p in (
 """The engine's parameter catalogue: the fields of :class:`ContactLaw` and of
 :class:`BodyForces` (the twins add the size distribution's ``psd_width``,
 :data:`twins.common.PARAMETERS`)."""
+
+def coarse_grained(values: dict, k: float, catalogue: dict | None = None) -> dict:
+    """The parameter values for particles ``k`` times larger (k > 0; k > 1 coarse
+    graining) that keep the bulk behaviour of ``values``: each value times
+    k**``size_exponent`` of its catalogue entry (``catalogue``: default :data:`PARAMETERS`;
+    an unknown name raises ``ValueError``).
+
+    The rules (the coarse particles keep the density, the elastic moduli and the bulk's
+    geometry, so the bulk's stresses and velocities are unchanged; a contact then carries
+    k^2 times the force, and a Hertz overlap scales with the size, Bierwisch, Kraft,
+    Riedel & Moseler 2009, J. Mech. Phys. Solids 57:10-31):
+
+    - restitution, sliding and CDT rolling friction (torque mu_r R* F_n: k^3, as the
+      stresses' moment), the EPSD rolling-damping ratio, the restitution slope (s/m, the
+      velocities are kept), the size distribution's width and shape: unchanged;
+    - SJKR cohesion, particle-particle and particle-wall: unchanged. Its force is the
+      energy density times the contact area, and that area grows as k^2 with the
+      overlap, which is the k^2 scaling of cohesive forces that coarse-grain models of
+      cohesion prescribe (Chan & Washino 2018, Chem. Eng. Res. Des. 132:1060-1069);
+    - cohesion range (a fraction of R*): unchanged, the range growing as k with the
+      particles as Chan & Washino's liquid-bridge rupture distance does;
+    - JKR surface energy: times k. The pull-off force 1.5 pi gamma R* grows only as k
+      with gamma fixed; k gamma makes it k^2, the scaling of the adhesive force with the
+      square of the particle size that Thakur, Ooi & Ahmadian (2016, Powder Technol.
+      293:130-137) found to keep a cohesive bulk's response;
+    - air drag: times k^2. A coarse particle stands for k^3 fine ones, and Stokes drag
+      grows only as d (Sakai & Koshizuka 2009, Chem. Eng. Sci. 64:533-539: the coarse
+      particle takes the drag of the fine ones it replaces); exact at low Reynolds
+      number, an approximation where the drag's Reynolds correction matters.
+
+    What no parameter rule can keep is the number of particles across the instrument:
+    coarser presets give steeper heaps at the same parameters (twins/heap.py), which is
+    what :func:`studies.discrepancy.resolution_check` measures."""
+    catalogue = PARAMETERS if catalogue is None else catalogue
+    k = finite_number("coarse-graining ratio", k)
+    _check(k > 0, f"coarse-graining ratio must be > 0, got {k!r}")
+    out = {}
+    for name, value in values.items():
+        if name not in catalogue:
+            raise ValueError(f"unknown parameter {name!r} to coarse-grain; the parameters "
+                             f"are {', '.join(catalogue)}")
+        e = catalogue[name].size_exponent
+        out[name] = value if e == 0.0 else value * k**e
+    return out
+
 
 BODY_PARAMETERS = ("air_drag",)
 """The catalogue entries that are fields of :class:`BodyForces`, not of a contact law."""
@@ -446,6 +496,13 @@ class SizeDistribution:
     def mean_volume(self) -> float:
         d = np.asarray(self.diameters)
         return float(np.dot(self.fractions, math.pi / 6.0 * d**3))
+
+    def scaled(self, k: float) -> "SizeDistribution":
+        """Every diameter times ``k`` (> 0), the number fractions kept."""
+        k = finite_number("size ratio", k)
+        _check(k > 0, f"size ratio must be > 0, got {k!r}")
+        return self if k == 1.0 else SizeDistribution(
+            tuple((np.asarray(self.diameters) * k).tolist()), self.fractions)
 
     def widened(self, factor: float) -> "SizeDistribution":
         """The distribution with its spread in log-diameter times ``factor`` about the

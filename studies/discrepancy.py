@@ -1304,9 +1304,13 @@ def suggest_measurements(measured: Measured, forward, result: dict, *, options=N
 # ------------------------------------------------------------------------ resolution
 def finer_preset(instrument: str, preset) -> str | None:
     """The name of the instrument's next finer preset: of its presets with smaller
-    particles (D[4,3]) than ``preset``'s, the one with the largest; None if none is."""
+    particles (D[4,3]) than ``preset``'s, the one with the largest; None if none is.  A
+    coarse-grained preset's (``NAME:cgK``, K > 1) is NAME itself."""
     twin = TWINS[instrument]
-    d = twin.get_preset(preset).sizes.volume_weighted_mean()
+    chosen = twin.get_preset(preset)
+    if chosen.coarse_grain > 1.0:
+        return chosen.name.split(":cg")[0]
+    d = chosen.sizes.volume_weighted_mean()
     finer = [(twin.presets[n].sizes.volume_weighted_mean(), n) for n in twin.presets
              if twin.presets[n].sizes.volume_weighted_mean() < d * (1 - 1e-9)]
     return max(finer)[1] if finer else None

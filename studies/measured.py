@@ -73,7 +73,7 @@ _ALIASES = {"kg/m3": "kg m-3", "kg/m^3": "kg m-3", "kg.m-3": "kg m-3", "degree":
             "g.s-1": "g s-1", "kg/s": "kg s-1", "px (800 px drum diameter)": "px800", "radian": "rad", "radians": "rad"}
 _CONVERT = {("kg s-1", "g s-1"): 1000.0, ("rad", "deg"): 180.0 / math.pi, ("m", "mm"): 1e3}
 PLAUSIBLE = {"deg": (0.0, 90.0), "mm": (0.0, 1000.0), "g": (0.0, 1.0e5), "g s-1": (0.0, 1.0e5),
-             "kg m-3": (1.0, 2.0e4), "px800": (0.0, 800.0)}
+             "kg m-3": (1.0, 2.0e4), "px800": (0.0, 800.0), "1": (0.0, 1.0)}
 """Range a measured value must lie in, by canonical unit (an angle above 90 deg, or one
 that a wrong unit turned into thousands of degrees, is refused).  The uncertainty must
 lie between 1e-6 and 1 of the range's width."""

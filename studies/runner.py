@@ -52,7 +52,7 @@ def provenance(spec: StudySpec, preset: str, device_name: str, wall_s: float) ->
     import demwarp
 
     twin = get_twin(spec.twin)
-    chosen, paper = twin.presets.get(preset), twin.presets.get("paper")
+    chosen, paper = twin.get_preset(preset), twin.presets.get("paper")
     changes = chosen.changes(paper) if chosen is not None and paper is not None else {}
     date = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
     return {"Conventions": "CF-1.10",

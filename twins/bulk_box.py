@@ -120,7 +120,7 @@ def run_box_batch(parameter_sets, preset="tiny", seeds=0, *, device=None,
     """One record per parameter set: the bulk density of the filled, vibrated, cut and
     weighed container, every set a world of one simulation per phase."""
     p = get_preset(preset)
-    sets = common.parameter_sets(parameter_sets)
+    sets = common.parameter_sets(parameter_sets, p)
     seeds = common.seed_list(seeds, len(sets))
     grouped = common.split_by_time_step(run_box_batch, p, sets, seeds, device=device,
                                         progress=progress)

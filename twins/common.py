@@ -46,7 +46,8 @@ import warp as wp
 
 from demwarp import clumps
 from demwarp.materials import (BODY_PARAMETERS, EXTENSIONS, WALL_PARAMETERS, BodyForces,
-                               ContactLaw, Material, Parameter)
+                               ContactLaw, Material, Parameter, coarse_grained,
+                               finite_number)
 from demwarp.materials import PARAMETERS as ENGINE_PARAMETERS
 from demwarp.materials import (SizeDistribution, stable_time_step, time_step_limits,
                                wall_law_from)
@@ -262,12 +263,28 @@ def split_by_time_step(run, preset: "Preset", sets, seeds, period=None, walls=()
     return out
 
 
-def parameter_sets(sets) -> list[dict]:
-    """Check a sequence of parameter mappings (an empty mapping means the defaults)."""
+def parameter_sets(sets, preset: "Preset | None" = None) -> list[dict]:
+    """Check a sequence of parameter mappings (an empty mapping means the defaults).
+    With a coarse-grained ``preset`` (:meth:`Preset.coarse_grained`) the sets describe
+    the particles of the preset it was made from, and each is returned scaled to this
+    preset's particles (:func:`demwarp.materials.coarse_grained`, once: a set already
+    scaled for this ratio passes through); its record reports the given values."""
     sets = list(sets)
     if not sets:
         raise ValueError("need at least one parameter set")
-    return [parse_parameters(s) for s in sets]
+    out = [parse_parameters(s) for s in sets]
+    k = 1.0 if preset is None else preset.coarse_grain
+    if k == 1.0:
+        return out
+    scaled = []
+    for s in out:
+        if s.__dict__.get("coarse_grain") == k:
+            scaled.append(s)
+            continue
+        c = parse_parameters(coarse_grained(dict(s), k, PARAMETERS))
+        c.__dict__.update(coarse_grain=k, given=dict(s))
+        scaled.append(c)
+    return scaled
 
 
 def seed_list(seeds, n: int) -> list[int]:
@@ -314,6 +331,7 @@ class Preset:
     dt: float | None = 1.0e-5
     rest_speed: float = 0.005
     check_s: float = 0.01
+    coarse_grain: float = 1.0
 
     @property
     def material(self) -> Material:
@@ -340,6 +358,20 @@ class Preset:
     def with_(self, **changes) -> "Preset":
         return replace(self, **changes)
 
+    def coarse_grained(self, k: float) -> "Preset":
+        """This preset with particles ``k`` times larger (k > 0), named ``NAME:cgK``
+        (what :func:`get_preset` reads): the diameters and the time step (the Rayleigh
+        time grows with the size) times k, the procedure and the instrument unchanged.
+        Parameter sets given to a twin at this preset describe this preset's particles
+        and are scaled by the coarse-graining rules of
+        :func:`demwarp.materials.coarse_grained` (:func:`parameter_sets`)."""
+        k = finite_number("coarse-graining ratio", k)
+        if not (k > 0):
+            raise ValueError(f"coarse-graining ratio must be > 0, got {k!r}")
+        base, total = self.name.split(":cg")[0], self.coarse_grain * k
+        return replace(self, name=f"{base}:cg{total:g}", sizes=self.sizes.scaled(k),
+                       dt=None if self.dt is None else self.dt * k, coarse_grain=total)
+
 
 def _describe(value):
     if isinstance(value, SizeDistribution):
@@ -359,13 +391,25 @@ def narrow_distribution(mean: float, spread: float = 0.1, n_classes: int = 5) ->
 
 
 def get_preset(registry: dict, name, twin: str = "twin") -> Preset:
-    """The preset called ``name`` (a :class:`Preset` passes through)."""
+    """The preset called ``name`` (a :class:`Preset` passes through): one of the
+    registry's, or ``NAME:cgK``, preset NAME coarse-grained to particles K times larger
+    (:meth:`Preset.coarse_grained`; the parameters are NAME's particles')."""
     if isinstance(name, Preset):
         return name
-    if name not in registry:
+    base, sep, ratio = str(name).partition(":cg")
+    if base not in registry:
         raise ValueError(f"unknown preset {name!r} for the {twin}; choose from "
-                         f"{', '.join(registry)}")
-    return registry[name]
+                         f"{', '.join(registry)} (or NAME:cgK, coarse-grained K times)")
+    if not sep:
+        return registry[base]
+    try:
+        k = float(ratio)
+    except ValueError:
+        k = math.nan
+    if not (math.isfinite(k) and k > 0):
+        raise ValueError(f"coarse-graining ratio in preset {name!r} must be a number > 0 "
+                         f"(NAME:cgK, e.g. {base}:cg2), got {ratio!r}")
+    return registry[base].coarse_grained(k)
 
 
 def fill_count(level: float, area: float, sizes: SizeDistribution,
@@ -388,7 +432,7 @@ def make_record(twin: str, preset: Preset, parameters: dict, seed: int, *,
     rec = {
         "twin": twin,
         "status": status,
-        "parameters": dict(parameters),
+        "parameters": dict(getattr(parameters, "__dict__", {}).get("given", parameters)),
         "preset": preset.name,
         "preset_changes": preset.changes(base) if base is not None else {},
         "seed": int(seed),
@@ -397,6 +441,9 @@ def make_record(twin: str, preset: Preset, parameters: dict, seed: int, *,
         "device": str(device),
         "n_particles": int(n_particles),
     }
+    if preset.coarse_grain != 1.0:   # the values the coarse particles ran with
+        rec["coarse_grain"] = preset.coarse_grain
+        rec["coarse_grained_parameters"] = dict(parameters)
     rec.update(measures)
     u = {f"parameters.{k}": PARAMETERS[k].unit for k in parameters if k in PARAMETERS}
     u.update({"simulated_s": "s", "wall_s": "s"})
@@ -758,9 +805,17 @@ def add_common_arguments(parser: argparse.ArgumentParser, presets: dict,
                          out_help: str | None = None) -> argparse.ArgumentParser:
     """The options every twin takes (``preset_help`` and ``out_help`` replace the default
     help of ``--preset`` and ``--out``)."""
-    parser.add_argument("--preset", default=None, choices=list(presets),
-                        help=preset_help or f"fidelity preset (default: {default} on a GPU, "
-                                            f"{CPU_PRESET} on a CPU)")
+    def preset_name(text):
+        try:
+            get_preset(presets, text)
+        except ValueError as e:
+            raise argparse.ArgumentTypeError(str(e)) from None
+        return text
+
+    parser.add_argument("--preset", default=None, type=preset_name,
+                        help=preset_help or f"fidelity preset: {', '.join(presets)}, or "
+                                            f"NAME:cgK coarse-grained K times (default: "
+                                            f"{default} on a GPU, {CPU_PRESET} on a CPU)")
     parser.set_defaults(preset_table=presets, gpu_preset=default)
     for name, p in PARAMETERS.items():
         flags = [f"--{name.replace('_', '-')}"] + (["--cor"] if name == "restitution" else [])

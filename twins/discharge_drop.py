@@ -219,7 +219,7 @@ def run_drop_batch(parameter_sets, preset="tiny", seeds=0, *, device=None,
     the drum at a fixed time in every world, and after the start-up measure the rate
     and the rebounds over the record window."""
     p = get_preset(preset)
-    sets = common.parameter_sets(parameter_sets)
+    sets = common.parameter_sets(parameter_sets, p)
     seeds = common.seed_list(seeds, len(sets))
     rig = get_material(p.rig_material)
     grouped = common.split_by_time_step(run_drop_batch, p, sets, seeds, walls=[ACRYLIC, rig],

@@ -668,7 +668,7 @@ def run_drum_batch(parameter_sets, rpm=DEFAULT_RPM, preset="tiny", seeds=0, *, d
     if isinstance(parameter_sets, Mapping):
         raise ValueError("parameter_sets must be a sequence of parameter mappings "
                          "(use run_drum for a single set)")
-    sets = common.parameter_sets(parameter_sets)
+    sets = common.parameter_sets(parameter_sets, p)
     speeds = check_rpm(rpm)
     seed_values = common.seed_list(seeds, len(sets))
     grouped = common.split_by_time_step(run_drum_batch, p, sets, seed_values, rpm=speeds,
@@ -915,6 +915,7 @@ TWIN = common.Twin(
     name="drum", instrument="GranuDrum", presets=PRESETS,
     condition=common.Condition("rpm", "rpm", "drum speed",
                                plan=(2.0, 5.0, 10.0, 15.0, 20.0, 30.0, 40.0, 50.0, 60.0)),
-    measures={"dynamic_angle_deg": "deg", "cohesive_index": "px800"},
+    measures={"dynamic_angle_deg": "deg", "cohesive_index": "px800", "bed_angle_deg": "deg",
+              "wall_coverage": "1"},
     run_batch=run_batch, flatten=flatten, values=values, cli=cli,
     bench_minutes=3.0)  # one speed of a series: settling, then 40 images 1 s apart

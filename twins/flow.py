@@ -240,7 +240,7 @@ def run_flow_batch(parameter_sets, preset="tiny", seeds=0, *, orifices=None, dev
     sets or one per set.  Returns one record per parameter set (see the module
     docstring); ``wall_s`` is the wall time of the whole batch (``batch_size`` worlds)."""
     preset = get_preset(preset)
-    sets = common.parameter_sets(parameter_sets)
+    sets = common.parameter_sets(parameter_sets, preset)
     seeds = common.seed_list(seeds, len(sets))
     grouped = common.split_by_time_step(run_flow_batch, preset, sets, seeds,
                                    period=1.0 / preset.sample_hz, orifices=orifices,

@@ -94,7 +94,7 @@ def run_funnel_batch(parameter_sets, preset="tiny", seeds=0, *, device=None,
     """One record per parameter set: fill the closed funnel, open the gate at a fixed
     time in every world, let the heap come to rest, measure it in the preset's views."""
     p = get_preset(preset)
-    sets = common.parameter_sets(parameter_sets)
+    sets = common.parameter_sets(parameter_sets, p)
     seeds = common.seed_list(seeds, len(sets))
     grouped = common.split_by_time_step(run_funnel_batch, p, sets, seeds, walls=[STEEL],
                                         device=device, progress=progress)

@@ -196,7 +196,7 @@ def run_heap_batch(parameter_sets, preset="tiny", seeds=0, *, device=None,
     ``final`` holds the measured particles (positions, radii; not JSON-printed by the CLI).
     """
     preset = get_preset(preset)
-    sets = common.parameter_sets(parameter_sets)
+    sets = common.parameter_sets(parameter_sets, preset)
     seeds = common.seed_list(seeds, len(sets))
     grouped = common.split_by_time_step(run_heap_batch, preset, sets, seeds, device=device,
                                    lift_speed=lift_speed, fill_level=fill_level,

@@ -100,7 +100,7 @@ def run_cone_batch(parameter_sets, preset="tiny", seeds=0, *, device=None,
     time in every world (after ``fill_s``), so a world's procedure does not depend on the
     others; the batch ends when every heap is at rest (or at ``settle_s``)."""
     p = get_preset(preset)
-    sets = common.parameter_sets(parameter_sets)
+    sets = common.parameter_sets(parameter_sets, p)
     seeds = common.seed_list(seeds, len(sets))
     if int(p.views) < 2:
         raise ValueError(f"the protocol measures in at least 2 views, got {p.views}")

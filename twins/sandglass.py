@@ -177,7 +177,7 @@ def run_sandglass_batch(parameter_sets, preset="tiny", seeds=0, *, device=None,
     and the load cell every ``check_s``) until it has ended, then its pile until at rest,
     and measure it."""
     p = get_preset(preset)
-    sets = common.parameter_sets(parameter_sets)
+    sets = common.parameter_sets(parameter_sets, p)
     seeds = common.seed_list(seeds, len(sets))
     grouped = common.split_by_time_step(run_sandglass_batch, p, sets, seeds, walls=[ACRYLIC],
                                         device=device, progress=progress)
