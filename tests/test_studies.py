@@ -79,6 +79,24 @@ def test_resume_after_a_kill_loses_and_repeats_nothing(fake, tmp_path, monkeypat
     xr.testing.assert_identical(a.drop_attrs(), b.drop_attrs())
 
 
+def test_a_copied_run_folder_resumes_on_another_machine(fake, tmp_path):
+    """A partial run folder copied elsewhere (another machine's disk) resumes there and
+    recomputes nothing that the copy holds: the folder names no absolute path."""
+    import shutil
+
+    first = tmp_path / "here" / "run"
+    runner.run_study(spec(), first, batch_size=8, limit=16, progress=False)
+    assert len(fake.read_text().splitlines()) == 16
+    copy = tmp_path / "there" / "run"
+    shutil.copytree(first, copy)
+    shutil.rmtree(tmp_path / "here")
+    path = runner.run_study(spec(), copy, batch_size=8, progress=False)
+    calls = fake.read_text().splitlines()
+    assert len(calls) == 40 and len(set(calls)) == 40
+    with xr.open_dataset(path) as ds:
+        assert set(ds["status"].values.astype(str)) == {"ok"}
+
+
 def test_resume_with_another_batch_size_or_limit_computes_only_what_is_missing(fake, tmp_path):
     out = tmp_path / "run"
     first = xr.open_dataset(runner.run_study(spec(), out, batch_size=4, limit=10, progress=False))
