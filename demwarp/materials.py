@@ -238,7 +238,8 @@ def coarse_grained(values: dict, k: float, catalogue: dict | None = None) -> dic
     The rules (the coarse particles keep the density, the elastic moduli and the bulk's
     geometry, so the bulk's stresses and velocities are unchanged; a contact then carries
     k^2 times the force, and a Hertz overlap scales with the size, Bierwisch, Kraft,
-    Riedel & Moseler 2009, J. Mech. Phys. Solids 57:10-31):
+    Riedel & Moseler 2009, J. Mech. Phys. Solids 57:10-31; dimensionless coefficients are
+    invariant under the exact scaling of Feng & Owen 2014, Comp. Part. Mech. 1:159-168):
 
     - restitution, sliding and CDT rolling friction (torque mu_r R* F_n: k^3, as the
       stresses' moment), the EPSD rolling-damping ratio, the restitution slope (s/m, the
