@@ -362,8 +362,8 @@ class Preset:
         """This preset with particles ``k`` times larger (k > 0), named ``NAME:cgK``
         (what :func:`get_preset` reads): the diameters and the time step (the Rayleigh
         time grows with the size) times k, the procedure and the instrument unchanged.
-        Parameter sets given to a twin at this preset describe this preset's particles
-        and are scaled by the coarse-graining rules of
+        Parameter sets given to a twin at this preset describe the particles of the
+        preset it was made from, and are scaled to these by the coarse-graining rules of
         :func:`demwarp.materials.coarse_grained` (:func:`parameter_sets`)."""
         k = finite_number("coarse-graining ratio", k)
         if not (k > 0):
