@@ -28,6 +28,17 @@ def test_csv_reads_converts_units_and_round_trips(tmp_path):
     assert back.material["density_kg_m3"] == 1580.0
 
 
+def test_wall_adhesion_is_a_measure(tmp_path):
+    """Powder on the drum's wall is measured, not a missing angle: the image's outer-ring
+    coverage and the bed's centre-of-mass angle are drum measures."""
+    p = tmp_path / "m.csv"
+    p.write_text("instrument,measure,rpm,value,uncertainty,units\n"
+                 "drum,wall_coverage,10,0.9,0.05,1\ndrum,bed_angle_deg,10,31.0,1.0,deg\n")
+    m = read_measured(p)
+    assert m.measure.tolist() == ["wall_coverage", "bed_angle_deg"]
+    assert m.units.tolist() == ["1", "deg"]
+
+
 def test_toml_form_with_size_classes(tmp_path):
     p = tmp_path / "m.toml"
     p.write_text('[material]\ndensity_kg_m3 = 1500\npsd_um = [500, 1000]\n'
@@ -51,6 +62,7 @@ def test_toml_form_with_size_classes(tmp_path):
     ("drum,dynamic_angle_deg,10,,54.9,0.1,rad,", "3145.54 deg is outside .*given in 'rad'"),
     ("drum,dynamic_angle_deg,10,,37,1e-30,deg,", "uncertainty 1e-30 deg"),
     ("drum,dynamic_angle_deg,10,,37,1e30,deg,", "is implausible"),
+    ("drum,wall_coverage,10,,1.3,0.05,1,", "outside the plausible range 0-1 1"),
 ])
 def test_bad_rows_are_named(tmp_path, row, message):
     p = tmp_path / "bad.csv"
