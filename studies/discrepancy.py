@@ -1309,7 +1309,7 @@ def finer_preset(instrument: str, preset) -> str | None:
     twin = TWINS[instrument]
     chosen = twin.get_preset(preset)
     if chosen.coarse_grain > 1.0:
-        return chosen.name.split(":cg")[0]
+        return chosen.base_name
     d = chosen.sizes.volume_weighted_mean()
     finer = [(twin.presets[n].sizes.volume_weighted_mean(), n) for n in twin.presets
              if twin.presets[n].sizes.volume_weighted_mean() < d * (1 - 1e-9)]

@@ -358,6 +358,11 @@ class Preset:
     def with_(self, **changes) -> "Preset":
         return replace(self, **changes)
 
+    @property
+    def base_name(self) -> str:
+        """The registry name this preset was made from (``NAME`` of ``NAME:cgK``)."""
+        return self.name.split(":cg")[0]
+
     def coarse_grained(self, k: float) -> "Preset":
         """This preset with particles ``k`` times larger (k > 0), named ``NAME:cgK``
         (what :func:`get_preset` reads): the diameters and the time step (the Rayleigh
@@ -368,8 +373,8 @@ class Preset:
         k = finite_number("coarse-graining ratio", k)
         if not (k > 0):
             raise ValueError(f"coarse-graining ratio must be > 0, got {k!r}")
-        base, total = self.name.split(":cg")[0], self.coarse_grain * k
-        return replace(self, name=f"{base}:cg{total:g}", sizes=self.sizes.scaled(k),
+        total = self.coarse_grain * k
+        return replace(self, name=f"{self.base_name}:cg{total:g}", sizes=self.sizes.scaled(k),
                        dt=None if self.dt is None else self.dt * k, coarse_grain=total)
 
 
