@@ -118,12 +118,29 @@ class ParameterSet(dict):
     """A checked, complete parameter set (read-only): the base parameters, and the
     extensions that were given.  :func:`parse_parameters` returns one and passes one
     through unchecked, so a set is parsed once however often it is handed on; its
-    contact law is built once too."""
+    contact law is built once too.  A set scaled for coarse-grained particles
+    (:func:`parameter_sets`) keeps the ratio in ``coarse_grain`` and the values it was
+    made from in ``given``; any other set is its own ``given`` at ``coarse_grain`` 1."""
+
+    coarse_grain = 1.0
+    _given = None
 
     def _read_only(self, *args, **kwargs):
         raise TypeError("a ParameterSet is read-only; build a new one with parse_parameters")
 
     __setitem__ = __delitem__ = update = pop = popitem = clear = setdefault = _read_only
+
+    @property
+    def given(self) -> dict:
+        """The values as the user gave them (for a coarse-grained set, before scaling)."""
+        return dict(self if self._given is None else self._given)
+
+    def coarse_grained(self, k: float) -> "ParameterSet":
+        """The given values scaled to particles ``k`` times larger
+        (:func:`demwarp.materials.coarse_grained`), remembering ratio and given values."""
+        out = parse_parameters(coarse_grained(self.given, k, PARAMETERS))
+        out.__dict__.update(coarse_grain=float(k), _given=self.given)
+        return out
 
     @property
     def body_forces(self) -> BodyForces:
@@ -276,15 +293,7 @@ def parameter_sets(sets, preset: "Preset | None" = None) -> list[dict]:
     k = 1.0 if preset is None else preset.coarse_grain
     if k == 1.0:
         return out
-    scaled = []
-    for s in out:
-        if s.__dict__.get("coarse_grain") == k:
-            scaled.append(s)
-            continue
-        c = parse_parameters(coarse_grained(dict(s), k, PARAMETERS))
-        c.__dict__.update(coarse_grain=k, given=dict(s))
-        scaled.append(c)
-    return scaled
+    return [s if s.coarse_grain == k else s.coarse_grained(k) for s in out]
 
 
 def seed_list(seeds, n: int) -> list[int]:
@@ -437,7 +446,8 @@ def make_record(twin: str, preset: Preset, parameters: dict, seed: int, *,
     rec = {
         "twin": twin,
         "status": status,
-        "parameters": dict(getattr(parameters, "__dict__", {}).get("given", parameters)),
+        "parameters": (parameters.given if isinstance(parameters, ParameterSet)
+                       else dict(parameters)),
         "preset": preset.name,
         "preset_changes": preset.changes(base) if base is not None else {},
         "seed": int(seed),
