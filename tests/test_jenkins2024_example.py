@@ -38,3 +38,34 @@ def test_heap_indices_against_the_paper_as_the_readme_says():
     # the paper's order: mu_r and CED far above mu_s, restitution nothing
     s = {t: r["S"] for t, r in rows.items()}
     assert s["mu_r"] > s["ced"] > 5 * s["mu_s"] > 5 * s["restitution"]
+
+
+def _fig12_means(name):
+    """Mean angles per (mu_s, mu_r) of a committed Fig. 12 table (CED 2e4, CoR 0.5)."""
+    import csv
+    import statistics
+
+    groups = {}
+    with open(EXAMPLE / name) as f:
+        for row in csv.DictReader(f):
+            assert float(row["ced"]) == 2.0e4
+            key = (float(row["mu_s"]), float(row["mu_r"]))
+            groups.setdefault(key, []).append(row)
+    return {k: {m: statistics.mean(float(r[m]) for r in rows)
+                for m in ("angle_of_repose_deg", "angle_of_repose_flank_deg")}
+            for k, rows in groups.items()}
+
+
+def test_fig12_small_flank_fit_as_the_readme_says():
+    """At `small`, with mu_s 0.15 as the paper's low-friction curve, the flank fit is
+    within 2.5 deg of three of the paper's four values and misses the fourth (mu_s 1.0,
+    mu_r 0.01) by over 10 deg; the triangle is steeper than the paper at all four."""
+    means = _fig12_means("heap-fig12-small.csv")
+    paper = _compare().FIG12
+    flank = {k: means[k]["angle_of_repose_flank_deg"] - paper[k]
+             for k in ((1.0, 0.01), (1.0, 0.2), (0.15, 0.01), (0.15, 0.2))}
+    assert all(abs(flank[k]) < 2.5 for k in ((1.0, 0.2), (0.15, 0.01), (0.15, 0.2))), flank
+    assert flank[(1.0, 0.01)] < -10.0
+    assert all(means[k]["angle_of_repose_deg"] > paper[k] for k in flank)
+    # the low-friction curve at mu_s 0.2 is steeper than the paper's at mu_r 0.2
+    assert means[(0.2, 0.2)]["angle_of_repose_flank_deg"] - paper[(0.2, 0.2)] > 5.0
