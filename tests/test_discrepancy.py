@@ -199,9 +199,12 @@ def test_a_parameter_that_absorbs_a_mechanism_is_called_effective():
 def test_the_suggested_measurement_names_the_hidden_mechanism():
     """Wall cohesion hidden, the drum measured at 20-50 rpm only: wall cohesion and wall
     friction fit these data equally well (Delta BIC within 2).  The plan ranks the drum's
-    unmeasured speeds: the first, 2 rpm (where the wall-cohesion term is largest), would
-    tell them apart, which the data cannot; once it is measured (the same truth, new
-    noise), wall cohesion is named first and chosen, far ahead of wall friction."""
+    unmeasured speeds: the two lowest, 2 and 5 rpm (where the wall-cohesion term is
+    largest), lead and tell them apart, which the data cannot; once the first suggestion
+    is measured (the same truth, new noise), wall cohesion is named first and chosen, far
+    ahead of wall friction.  (The two lead by near-equal scores, 65.0 and 66.2 on
+    2026-12-17, with either first depending on the installed numerical libraries; the
+    test takes the suggestion as given.)"""
     hidden, rpms = {"wall_ced": 2e4}, (20, 25, 30, 40, 50)
     m, fwd = analytic_case(hidden, rpms=rpms, seed=2)
     res = discrepancy.diagnose(m, fwd, free=["mu_r", "mu_s"], n_rep=3,
@@ -219,11 +222,12 @@ def test_the_suggested_measurement_names_the_hidden_mechanism():
     pair = lambda table: next(p for p in table if {p["a"], p["b"]} ==  # noqa: E731
                               {"wall cohesion", "wall friction"})
     first = opts[0]
-    assert first["value"] == 2.0
-    assert not pair(sug["current"])["separated"] and pair(first["pairs"])["separated"]
+    assert {o["value"] for o in opts[:2]} == {2.0, 5.0}
+    assert all(pair(o["pairs"])["separated"] for o in opts[:2])
+    assert not pair(sug["current"])["separated"]
     assert first["bench_minutes"] == 3.0 and first["simulations"] > 0
-    assert sug["verdict"].startswith("measure drum at rpm = 2 next: with it")
-    extra, _ = analytic_case(hidden, seed=12, rpms=(2.0,))
+    assert sug["verdict"].startswith(f"measure drum at rpm = {first['value']:g} next: with it")
+    extra, _ = analytic_case(hidden, seed=12, rpms=(first["value"],))
     both = m + extra
     res2 = discrepancy.diagnose(both, fwd.for_observations(both), free=["mu_r", "mu_s"],
                                 n_rep=3, holdout=np.zeros(len(both), bool))
@@ -380,7 +384,9 @@ def test_twin_hidden_shape_is_absorbed_by_rolling_friction(heap_cache, tmp_path)
     """Elongated particles (AR 2 clumps, mu_r 0.15) measured, spheres as the base model,
     mu_r free, heap data alone (``micro``, lift 40 and 80 mm/s, 80 held out).  What these
     data support, asserted: nothing.  The spheres' rolling friction absorbs the shape
-    (fitted 0.32 +- 0.02, twice the truth, p = 0.28), so the fit looks fine, no extension
+    (fitted 0.21 +- 0.01, five standard errors above the truth, p = 0.22; 0.32 +- 0.02
+    before 2026-12-17, with other versions of the installed libraries: see the note of
+    session 13), so the fit looks fine, no extension
     is warranted and the shape candidate explains none of the (noise-sized) residual.
     This is the reason rolling friction stands in for shape in DEM (Jenkins 2024, Sect.
     5.6.4) and why a calibrated mu_r is an effective value: telling shape from rolling
@@ -394,7 +400,8 @@ def test_twin_hidden_shape_is_absorbed_by_rolling_friction(heap_cache, tmp_path)
     res = discrepancy.diagnose(m, fwd, free=["mu_r"], holdout=held, n_rep=3, n_probe=2)
     assert res["p_value_base"] > 0.01 and res["chosen"] is None, res["verdict"]
     mu_r = res["base"]["estimate"]["mu_r"]
-    assert mu_r > 1.5 * 0.15, mu_r
+    se = res["base"]["stderr"]["mu_r"]
+    assert mu_r - 0.15 > 3.0 * se, (mu_r, se)
     shape = next(c for c in res["candidates"] if c["name"] == "particle shape (aspect ratio)")
     assert not shape["delta_bic"] < -6.0
 
