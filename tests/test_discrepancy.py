@@ -203,8 +203,9 @@ def test_the_suggested_measurement_names_the_hidden_mechanism():
     largest), lead and tell them apart, which the data cannot; once the first suggestion
     is measured (the same truth, new noise), wall cohesion is named first and chosen, far
     ahead of wall friction.  (The two lead by near-equal scores, 65.0 and 66.2 on
-    2026-12-17, with either first depending on the installed numerical libraries; the
-    test takes the suggestion as given.)"""
+    2026-12-17, with either first depending on the machine's floating-point paths: 2 led
+    on an Intel Xeon, 5 leads on an AMD EPYC with the same code; the test takes the
+    suggestion as given.)"""
     hidden, rpms = {"wall_ced": 2e4}, (20, 25, 30, 40, 50)
     m, fwd = analytic_case(hidden, rpms=rpms, seed=2)
     res = discrepancy.diagnose(m, fwd, free=["mu_r", "mu_s"], n_rep=3,
@@ -385,8 +386,9 @@ def test_twin_hidden_shape_is_absorbed_by_rolling_friction(heap_cache, tmp_path)
     mu_r free, heap data alone (``micro``, lift 40 and 80 mm/s, 80 held out).  What these
     data support, asserted: nothing.  The spheres' rolling friction absorbs the shape
     (fitted 0.21 +- 0.01, five standard errors above the truth, p = 0.22; 0.32 +- 0.02
-    before 2026-12-17, with other versions of the installed libraries: see the note of
-    session 13), so the fit looks fine, no extension
+    on another machine before 2026-12-17: the same code on an AMD EPYC instead of an
+    Intel Xeon, whose rounding sends the chaotic heaps elsewhere; older numpy and scipy
+    did not bring 0.32 back), so the fit looks fine, no extension
     is warranted and the shape candidate explains none of the (noise-sized) residual.
     This is the reason rolling friction stands in for shape in DEM (Jenkins 2024, Sect.
     5.6.4) and why a calibrated mu_r is an effective value: telling shape from rolling
