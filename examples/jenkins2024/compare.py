@@ -1,14 +1,11 @@
 """demwarp's first-order indices of the jenkins2024 study against the reference's.
 
-    python examples/jenkins2024/compare.py DIR [--design grid|sobol-levels]
-                                               [--heap-results RESULTS.nc]
+    python examples/jenkins2024/compare.py DIR [--heap-results RESULTS.nc]
 
 ``DIR`` holds ``heap-sensitivity.nc``, ``drum-sensitivity.nc`` and ``flow-sensitivity.nc``
 (``demwarp study analyze`` of each twin's run of the Table 2 grid, copied under those
-names; a missing twin is skipped). ``--design sobol-levels`` reads
-``<twin>-sobol-levels-sensitivity.nc`` instead: a Sobol design over the grid's ranges with
-its levels' marginals (``studies.designs.space_filling_companion(...,
-marginals="levels")``), whose indices estimate the grid's from fewer samples. Prints one row per (figure, measure, speed, parameter): the paper's index as
+names; a missing twin is skipped). Prints one row per (figure, measure, speed,
+parameter): the paper's index as
 read from its text (Jenkins et al., Powder Technology 2024, Section 5), demwarp's S with
 its 95 % bootstrap interval (S +- S_conf), the difference, and whether the paper's value
 lies outside the interval. ``compare(DIR)`` returns the rows as dicts.
@@ -57,8 +54,8 @@ PAPER = [
 # (0.15 and 0.2): its values are set against both
 FIG12 = {(1.0, 0.01): 18.8, (1.0, 0.2): 35.9, (0.2, 0.01): 6.5, (0.2, 0.2): 18.8,
          (0.15, 0.01): 6.5, (0.15, 0.2): 18.8}
-DESIGNS = {"grid": "{twin}-sensitivity.nc", "sobol-levels": "{twin}-sobol-levels-sensitivity.nc"}
-TWINS = ("heap", "drum", "flow")
+FILES = {"heap": "heap-sensitivity.nc", "drum": "drum-sensitivity.nc",
+         "flow": "flow-sensitivity.nc"}
 
 
 def _index(sens: xr.Dataset, measure: str, term: str, rpm):
@@ -68,16 +65,13 @@ def _index(sens: xr.Dataset, measure: str, term: str, rpm):
     return float(sens["S"].sel(sel)), float(sens["S_conf"].sel(sel))
 
 
-def compare(directory, design: str = "grid") -> list[dict]:
+def compare(directory) -> list[dict]:
     """The rows of the comparison (see the module docstring) for the twins found."""
-    if design not in DESIGNS:
-        raise ValueError(f"design must be one of {list(DESIGNS)}, got {design!r}")
     d = Path(directory)
-    files = {t: DESIGNS[design].format(twin=t) for t in TWINS}
     rows = []
-    opened = {t: xr.open_dataset(d / f).load() for t, f in files.items() if (d / f).exists()}
+    opened = {t: xr.open_dataset(d / f).load() for t, f in FILES.items() if (d / f).exists()}
     if not opened:
-        raise ValueError(f"none of {sorted(files.values())} is in {d}")
+        raise ValueError(f"none of {sorted(FILES.values())} is in {d}")
     for fig, twin, measure, rpm, term, paper in PAPER:
         sens = opened.get(twin)
         if sens is None:
@@ -140,14 +134,11 @@ def fig12_markdown(rows) -> str:
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("dir")
-    p.add_argument("--design", default="grid", choices=list(DESIGNS),
-                   help="whose indices: the grid's (default) or a Sobol design's with the "
-                        "grid's level marginals")
     p.add_argument("--heap-results", default=None, metavar="RESULTS.nc",
                    help="also the Fig. 12 angles from the heap study's results.nc")
     a = p.parse_args(argv)
     try:
-        rows = compare(a.dir, a.design)
+        rows = compare(a.dir)
         fig12 = fig12_table(a.heap_results) if a.heap_results else None
     except (ValueError, OSError, KeyError) as e:
         print(f"compare.py: {e}", file=sys.stderr)

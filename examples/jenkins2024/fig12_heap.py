@@ -42,6 +42,11 @@ FIG10_RISES = {(0.15, 0.3): 10.5, (0.3, 1.0): 5.0}
 MEASURES = ("angle_of_repose_deg", "angle_of_repose_flank_deg", "heap_height_mm")
 
 
+def paper_angle(ced, mu_s, mu_r):
+    """The paper's Fig. 12 angle at these values (None where its text gives none)."""
+    return PAPER.get((mu_s, mu_r)) if ced == 2.0e4 else None
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--figure", type=int, default=12, choices=sorted(FIGURES))
@@ -50,10 +55,10 @@ def main(argv=None) -> int:
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
     p.add_argument("--out", default=None, help="a CSV file of one row per heap")
     a = p.parse_args(argv)
-    SETS = FIGURES[a.figure]
-    sets = [dict(restitution=0.5, ced=ced, mu_s=ms, mu_r=mr) for ced, ms, mr in SETS
+    chosen = FIGURES[a.figure]
+    sets = [dict(restitution=0.5, ced=ced, mu_s=ms, mu_r=mr) for ced, ms, mr in chosen
             for _ in a.seeds]
-    seeds = [s for _ in SETS for s in a.seeds]
+    seeds = [s for _ in chosen for s in a.seeds]
     t0 = time.perf_counter()
     recs = heap.run_heap_batch(sets, preset=a.preset, seeds=seeds, device=a.device)
     wall = time.perf_counter() - t0
@@ -65,7 +70,7 @@ def main(argv=None) -> int:
     print("| CED | mu_s | mu_r | paper (deg) | triangle (deg) | flank fit (deg) |")
     print("|---|---|---|---|---|---|")
     means = {}
-    for ced, ms, mr in SETS:
+    for ced, ms, mr in chosen:
         mine = [r for r in rows if (r["ced"], r["mu_s"], r["mu_r"]) == (ced, ms, mr)
                 and r["status"] == "ok"]
         cells = []
@@ -73,7 +78,7 @@ def main(argv=None) -> int:
             v = np.array([r[m] for r in mine], float)
             means[(ced, ms, mr, m)] = v.mean() if v.size else np.nan
             cells.append(f"{v.mean():.1f} ({v.min():.1f}-{v.max():.1f})" if v.size else "-")
-        paper = PAPER.get((ms, mr)) if a.figure == 12 else None
+        paper = paper_angle(ced, ms, mr)
         print(f"| {ced:g} | {ms:g} | {mr:g} | {'' if paper is None else paper} | "
               f"{cells[0]} | {cells[1]} |")
     if a.figure == 10:
@@ -87,7 +92,7 @@ def main(argv=None) -> int:
             f.write("ced,mu_s,mu_r,seed,paper,angle_of_repose_deg,angle_of_repose_flank_deg,"
                     "heap_height_mm\n")
             for r in rows:
-                paper = PAPER.get((r["mu_s"], r["mu_r"])) if r["ced"] == 2.0e4 else None
+                paper = paper_angle(r["ced"], r["mu_s"], r["mu_r"])
                 cells = ["" if r[m] is None else f"{r[m]:.3f}" for m in MEASURES[:2]]
                 height = "" if r["heap_height_mm"] is None else f"{r['heap_height_mm']:.2f}"
                 f.write(f"{r['ced']:g},{r['mu_s']:g},{r['mu_r']:g},{r['seed']},"
