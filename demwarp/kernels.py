@@ -530,7 +530,7 @@ def contact_kernel(precision: str, selection: dict):
             return True
         return False
 
-    @wp.kernel(module="unique")
+    @wp.kernel(module="unique", enable_backward=False)  # forward only, as the rest
     def contact_forces(
         x: wp.array(dtype=V), v: wp.array(dtype=V), w: wp.array(dtype=V),
         radius: wp.array(dtype=S), mass: wp.array(dtype=S), contact_mass: wp.array(dtype=S),

@@ -29,7 +29,11 @@ def analyze_run(run_dir, **rs_hdmr_kwargs) -> Path:
     if not path.exists():
         raise ValueError(f"{path} not found: run the study first (demwarp study run)")
     ds = xr.open_dataset(path).load()
-    n_ok = int((ds["status"].astype(str) == "ok").sum())
+    usable = ds["status"].astype(str) == "ok"
+    for flag in [v for v in ds.data_vars if "flag_values" in ds[v].attrs]:
+        # e.g. a drum sample unsteady at one speed is still usable at the others
+        usable = usable | (ds[flag].fillna(0) == 1).any([d for d in ds[flag].dims if d != "sample"])
+    n_ok = int(usable.sum())
     if n_ok < MIN_SAMPLES:
         raise ValueError(f"{n_ok} usable samples in {path} (of {ds.sizes['sample']}): RS-HDMR "
                          f"(SALib) needs at least {MIN_SAMPLES}; run more samples")

@@ -26,10 +26,11 @@ def _inputs(ds: xr.Dataset) -> list[str]:
 
 
 def measures_of(ds: xr.Dataset) -> list[str]:
-    """Data variables that are bulk measures (numeric, along ``sample``)."""
+    """Data variables that are bulk measures (numeric, along ``sample``; not a flag such
+    as the drum's ``steady``)."""
     skip = {"status", "message", "n_particles"}
     return [v for v in ds.data_vars if v not in skip and "sample" in ds[v].dims
-            and np.issubdtype(ds[v].dtype, np.number)]
+            and np.issubdtype(ds[v].dtype, np.number) and "flag_values" not in ds[v].attrs]
 
 
 def index_bars(sens: xr.Dataset, path: Path, extra: str | None = None) -> Path:

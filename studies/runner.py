@@ -142,6 +142,14 @@ def _records_to_dataset(records, idx, X, names, seeds, twin: Twin, conditions) -
     cond = twin.condition_name
     if cond and conditions.get(cond) is not None:
         coords[cond] = (cond, np.asarray(conditions[cond], float))
+    flag = None if twin.condition is None else twin.condition.flag
+    if flag in data:
+        # CF: the flag describes the measures along the condition, which name it
+        data[flag][2].update(flag_values=np.array([0.0, 1.0]),
+                             flag_meanings=f"not_{flag} {flag}")
+        for key, (dims, _, attrs) in data.items():
+            if key != flag and dims == ("sample", cond):
+                attrs["ancillary_variables"] = flag
     # every other extra dimension (the heap's views) gets an index coordinate
     for unit, dim, width in layout.values():
         if dim and dim not in coords:

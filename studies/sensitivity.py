@@ -357,6 +357,23 @@ def _status_ok(status: xr.DataArray) -> xr.DataArray:
     return xr.DataArray(flags, dims=status.dims, coords=status.coords)
 
 
+def slice_flag(ds: xr.Dataset, measure: str) -> xr.DataArray | None:
+    """The boolean flag that says where ``measure`` is usable, when the measure names one
+    in its ``ancillary_variables`` attribute (a 0/1 variable along ``sample`` and some of
+    the measure's dimensions); None otherwise."""
+    name = ds[measure].attrs.get("ancillary_variables")
+    if not name:
+        return None
+    if name not in ds.variables:
+        raise ValueError(f"measure {measure!r} names the flag {name!r}, which the dataset "
+                         f"does not hold")
+    f = ds[name]
+    if "sample" not in f.dims or not set(f.dims) <= set(ds[measure].dims):
+        raise ValueError(f"flag {name!r} of measure {measure!r} has dims {f.dims}; allowed: "
+                         f"'sample' and some of {ds[measure].dims}")
+    return f.fillna(0) == 1
+
+
 def analyze_dataset(
     ds: xr.Dataset,
     inputs: Sequence[str],
@@ -374,7 +391,12 @@ def analyze_dataset(
     ``orifice_mm``, ...) is analysed separately at each of their values and the result
     keeps those dimensions. Per measure and slice, samples whose ``status`` is not
     ``"ok"`` (a ``status`` variable along ``sample``, possibly with extra dimensions
-    too) or whose value is NaN are dropped.
+    too) or whose value is NaN are dropped. A measure that names a flag variable in its
+    ``ancillary_variables`` attribute (CF conventions; a 0/1 variable along ``sample`` and
+    some of the measure's dimensions, such as the drum's ``steady`` along ``rpm``) is
+    judged by that flag instead of ``status``: a sample counts at each slice where its
+    flag is 1, so a drum sample unsteady at one speed is still used at the others. Flag
+    variables (those with ``flag_values``) are not measures.
 
     Returns a Dataset with dims ``measure`` x ``term`` (x extra dims) holding the
     variables of :func:`rs_hdmr` (``S``, ``Sa``, ``Sb``, ``ST``, their ``*_conf``,
@@ -405,7 +427,7 @@ def analyze_dataset(
     if measures is None:
         measures = [v for v in ds.data_vars
                     if v not in inputs and v != "status" and "sample" in ds[v].dims
-                    and ds[v].dtype.kind in "fiu"]
+                    and ds[v].dtype.kind in "fiu" and "flag_values" not in ds[v].attrs]
     measures = [str(mm) for mm in measures]
     if not measures:
         raise ValueError("no measures to analyse")
@@ -445,12 +467,14 @@ def analyze_dataset(
         n_drop = np.zeros(own_shape, dtype=np.int64)
         m_used = np.zeros(own_shape, dtype=np.int64)
         err = np.full(own_shape, "", dtype=object)
+        flag = slice_flag(ds, mm)
+        usable = status_ok if flag is None else flag
         for combo in itertools.product(*[range(n) for n in own_shape]):
             sel = dict(zip(own, combo))
             y = np.asarray(da.isel(sel).transpose("sample").values, dtype=float)
             good = np.isfinite(y) & np.all(np.isfinite(X_all), axis=1)
-            if status_ok is not None:
-                s = status_ok.isel({k: v for k, v in sel.items() if k in status_ok.dims})
+            if usable is not None:
+                s = usable.isel({k: v for k, v in sel.items() if k in usable.dims})
                 rest = [d for d in s.dims if d != "sample"]
                 s = s.all(dim=rest) if rest else s
                 good &= s.transpose("sample").values

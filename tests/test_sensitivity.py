@@ -290,3 +290,42 @@ def test_compare_datasets_and_save(tmp_path):
     assert float(cmp.max_abs_diff.max()) < 0.15
     cmp.to_netcdf(tmp_path / "cmp.nc")
     assert "| dar | 10.0 | mu_r |" in format_comparison(cmp)
+
+
+def test_drum_sample_unsteady_at_one_speed_is_still_analysed_at_the_others():
+    """The drum's ``steady`` flag (its condition's flag) decides per speed: a sample
+    unsteady at 10 rpm is dropped there only, and the flag is not itself a measure."""
+    from studies.runner import _records_to_dataset
+    from twins import TWINS
+
+    X, names = sobol({"restitution": (0.1, 0.9), "mu_s": (0.15, 1), "mu_r": (0.01, 0.7),
+                      "ced": (0, 7e4)}, 400, seed=2)
+    rpm = [10.0, 30.0, 50.0]
+    rng = np.random.default_rng(3)
+    unsteady = X[:, 3] > 5.5e4     # the cohesive samples, as in a real run
+    records = []
+    for k, (e, ms, mr, ced) in enumerate(X):
+        results = [{"rpm": r, "dynamic_angle_deg": 30 + 25 * np.sqrt(mr) + ced / 5e3
+                    + 8 * np.log(ms) / (1 + r / 30) + 0.1 * rng.normal(),
+                    "steady": not (unsteady[k] and r == 10.0)} for r in rpm]
+        records.append({"status": "unsteady" if unsteady[k] else "ok", "results": results})
+    ds = _records_to_dataset(records, np.arange(len(X)), X, names, np.zeros(len(X), int),
+                             TWINS["drum"], {"rpm": rpm})
+    assert ds["dynamic_angle_deg"].attrs["ancillary_variables"] == "steady"
+    assert "flag_values" in ds["steady"].attrs
+    n_unsteady = int(unsteady.sum())
+    assert 40 < n_unsteady < 120
+    from studies.report import measures_of
+    assert "steady" not in measures_of(ds) and "dynamic_angle_deg" in measures_of(ds)
+    res = analyze_dataset(ds, names, ["dynamic_angle_deg"], K=5, seed=0)
+    used = res.n_used.sel(measure="dynamic_angle_deg")
+    assert int(used.sel(rpm=10.0)) == 400 - n_unsteady
+    assert int(used.sel(rpm=30.0)) == int(used.sel(rpm=50.0)) == 400
+    # without the flag (status alone), every speed would lose the unsteady samples
+    ds["dynamic_angle_deg"].attrs.pop("ancillary_variables")
+    old = analyze_dataset(ds, names, ["dynamic_angle_deg"], K=5, seed=0)
+    assert int(old.n_used.sel(measure="dynamic_angle_deg", rpm=50.0)) == 400 - n_unsteady
+    # so cohesion's index at 50 rpm was biased by dropping the cohesive samples
+    s_flag = float(res.S.sel(measure="dynamic_angle_deg", term="ced", rpm=50.0))
+    s_status = float(old.S.sel(measure="dynamic_angle_deg", term="ced", rpm=50.0))
+    assert s_flag > s_status

@@ -52,6 +52,8 @@ from demwarp.materials import PARAMETERS as ENGINE_PARAMETERS
 from demwarp.materials import (SizeDistribution, stable_time_step, time_step_limits,
                                wall_law_from)
 
+wp.set_module_options({"enable_backward": False})  # forward only: no adjoint code to compile
+
 PARAMETERS = {**ENGINE_PARAMETERS, **{p.name: p for p in (
     Parameter("psd_width", "1", 1.0, (0.0, None),
               "spread of the size distribution in log-diameter, times the preset's",
@@ -726,13 +728,18 @@ class Condition:
     measured-data column), ``unit``, ``meaning``; ``optional``: an observation may leave
     it out (the preset's own value is then used, given to ``run_batch`` as None);
     ``plan``: the values the instrument is usually run at, from which a measurement plan
-    proposes the ones not yet measured (``demwarp diagnose --suggest``)."""
+    proposes the ones not yet measured (``demwarp diagnose --suggest``); ``flag``: the name
+    of a flattened 0/1 variable along this condition that says whether the measures at each
+    value stand on their own (the drum's ``steady``). A sample whose status is not ``ok``
+    because of one value still has usable measures at the others, and studies analyse
+    them there."""
 
     name: str
     unit: str
     meaning: str
     optional: bool = False
     plan: tuple = ()
+    flag: str | None = None
 
 
 @dataclass(frozen=True)

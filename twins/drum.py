@@ -898,7 +898,8 @@ def run_batch(parameter_sets, *, conditions=None, preset="tiny", seeds=0, device
 
 def flatten(rec: dict) -> dict:
     """The per-speed measures along ``rpm``, and whether each speed reached a steady
-    state."""
+    state (``steady``, the condition's flag: a speed that did is analysed even when
+    another speed of the sample did not)."""
     res = rec.get("results") or []
     out = {k: ([r.get(k) for r in res], common.record_units(rec, f"results.{k}"), "rpm")
            for k in MEASURES}
@@ -914,7 +915,8 @@ def values(rec: dict, name: str) -> list:
 TWIN = common.Twin(
     name="drum", instrument="GranuDrum", presets=PRESETS,
     condition=common.Condition("rpm", "rpm", "drum speed",
-                               plan=(2.0, 5.0, 10.0, 15.0, 20.0, 30.0, 40.0, 50.0, 60.0)),
+                               plan=(2.0, 5.0, 10.0, 15.0, 20.0, 30.0, 40.0, 50.0, 60.0),
+                               flag="steady"),
     measures={"dynamic_angle_deg": "deg", "cohesive_index": "px800", "bed_angle_deg": "deg",
               "wall_coverage": "1"},
     run_batch=run_batch, flatten=flatten, values=values, cli=cli,

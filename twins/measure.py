@@ -120,6 +120,8 @@ from typing import Any
 import numpy as np
 import warp as wp
 
+wp.set_module_options({"enable_backward": False})  # forward only: no adjoint code to compile
+
 __all__ = [
     "otsu_threshold",
     "load_drum_image",
