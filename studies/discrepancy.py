@@ -10,6 +10,9 @@ output folder, so an interrupted run repeats nothing that had finished):
    sum ((sim - meas) / sigma)^2 is minimised on the surface (several starts, bounds
    kept); a second, local design around that minimum refines the surface and the
    minimum; the optimum is then CONFIRMED by direct simulation with ``n_rep`` seeds.
+   When a simulated design point fits better than the confirmed optimum (a quadratic
+   cannot follow a saturating response), the local design and confirmation are repeated
+   around that point and the lower confirmed chi^2 is kept.
    sigma^2 = (measurement uncertainty)^2 + (seed-to-seed standard deviation of the
    simulation, estimated from those repeats and pooled per measure)^2 / n_rep.
    Parameter uncertainties come from the linearised covariance (J^T W J)^-1 with J the
@@ -499,7 +502,9 @@ def calibrate(measured: Measured, forward: TwinForward, free=("restitution", "mu
     observations that take part (default all); ``n_design``: design size (default
     3 x the quadratic surface's terms); ``refine``: a second, local design (the terms + 3
     points, a quarter of each range either side of the first minimum) and a surface
-    over the points inside that box before the confirmation."""
+    over the points inside that box before the confirmation, repeated once around the
+    best simulated design point when that point's chi^2 (one seed) is below the
+    confirmed optimum's."""
     free = list(free)
     b = {}
     for k in free:
@@ -534,21 +539,44 @@ def calibrate(measured: Measured, forward: TwinForward, free=("restitution", "mu
     order = np.argsort([_chi2(((measured.value - y) / sig)[use]) if np.all(np.isfinite(y[use]))
                         else np.inf for y in Y])
     theta = _minimise(chi2, lo, hi, [X[i] for i in order[:4]])
-    if refine:  # a second, local design: the surface over the whole range may not follow
-        llo = np.maximum(lo, theta - 0.25 * (hi - lo))  # the response near the minimum
-        lhi = np.minimum(hi, theta + 0.25 * (hi - lo))
-        Xl = design_points(dict(zip(free, zip(llo, lhi))), n_terms + 3, seed + 7)
-        if progress:
-            progress(f"local design: {len(Xl)} points around the first minimum")
-        Yl = forward([dict(zip(free, map(float, x))) for x in Xl], [0])[:, 0, :]
-        inside = np.all((X >= llo - 1e-12) & (X <= lhi + 1e-12), axis=1)
-        X, Y = np.vstack([X[inside], Xl]), np.vstack([Y[inside], Yl])
-        surf = fit_surface(free, llo, lhi, X, Y)
-        sig = np.sqrt(measured.uncertainty**2 + surf.rms**2)
-        theta = _minimise(chi2, llo, lhi, [theta, (llo + lhi) / 2])
-    params = forward.parameters(dict(zip(free, map(float, theta))))
-    Yc, sim, sim_std, sigma, c2, dof, J, se, corr = _confirm(
-        measured, forward, params, use, free, n_rep, surf)
+
+    def refine_and_confirm(start, k):
+        Xs, Ys, surf_s, theta_s = X, Y, surf, start
+        if refine:  # a second, local design: the surface over the whole range may not
+            llo = np.maximum(lo, start - 0.25 * (hi - lo))  # follow the response near
+            lhi = np.minimum(hi, start + 0.25 * (hi - lo))  # the minimum
+            Xl = design_points(dict(zip(free, zip(llo, lhi))), n_terms + 3, seed + 7 + k)
+            if progress:
+                progress(f"local design: {len(Xl)} points around "
+                         f"{'the first minimum' if k == 0 else 'the best simulated point'}")
+            Yl = forward([dict(zip(free, map(float, x))) for x in Xl], [0])[:, 0, :]
+            inside = np.all((X >= llo - 1e-12) & (X <= lhi + 1e-12), axis=1)
+            Xs, Ys = np.vstack([X[inside], Xl]), np.vstack([Y[inside], Yl])
+            surf_s = fit_surface(free, llo, lhi, Xs, Ys)
+            sig_s = np.sqrt(measured.uncertainty**2 + surf_s.rms**2)
+            theta_s = _minimise(lambda t: _chi2(((measured.value - surf_s(t)[0]) / sig_s)[use]),
+                                llo, lhi, [start, (llo + lhi) / 2])
+        params = forward.parameters(dict(zip(free, map(float, theta_s))))
+        return (theta_s, params, surf_s, Xs, Ys,
+                _confirm(measured, forward, params, use, free, n_rep, surf_s))
+
+    fit = refine_and_confirm(theta, 0)
+    # A quadratic cannot follow a saturating response (the heap's angle above mu_r 0.3):
+    # its minimum can miss the best region. When a simulated design point (one seed, so
+    # its chi^2 carries the full seed scatter) fits better than the confirmed optimum,
+    # the refinement is repeated around it and the lower confirmed chi^2 is kept.
+    Xall = np.vstack([X, fit[3]])
+    Yall = np.vstack([Y, fit[4]])
+    sim_std, c2 = fit[5][2], fit[5][4]
+    sig1 = np.sqrt(measured.uncertainty**2 + sim_std**2)
+    direct = [_chi2(((measured.value - y) / sig1)[use]) if np.all(np.isfinite(y[use]))
+              else np.inf for y in Yall]
+    i = int(np.argmin(direct))
+    if refine and direct[i] < c2:
+        other = refine_and_confirm(Xall[i], 1)
+        fit = min(fit, other, key=lambda f: f[5][4])
+    theta, params, surf, X, Y, confirmed = fit
+    Yc, sim, sim_std, sigma, c2, dof, J, se, corr = confirmed
     cal = Calibration(params, free, np.asarray(theta), se, corr, sim, sim_std, sigma, use,
                       c2, dof, float(stats.chi2.sf(c2, dof)), surface=surf, jacobian=J,
                       design=(X, Y))

@@ -7,12 +7,16 @@ Two layers:
 * the spec's section 6 with the GranuHeap twin itself (``micro`` preset, 2 lift speeds,
   the second held out): "measured" data from the twin with a hidden extension switched
   on (mean of 3 seeds plus noise of studies.discrepancy.NOISE), then the workflow with
-  the base model and mu_r free.  Two hidden mechanisms and a null case; what heap data
-  can and cannot tell is in the test's docstring.  They share one simulation cache (the
-  calibration design is the same), so they run in one xdist group.
+  the base model and mu_r free: cohesion range detected, rolling damping and particle
+  shape absorbed by rolling friction, and a null case; what heap data can and cannot
+  tell is in each test's docstring.  They share one simulation cache (the calibration
+  design is the same), so they run in one xdist group.
 
-The analytic cases pass for noise seed 0 (the test) and 24 of 24 (case, noise seed)
-pairs over seeds 0-5: a statistical workflow, not an oracle.
+The four cases of test_analytic_hidden_mechanism_is_named pass every assertion for noise
+seed 0 (the test) and for 23 of the 24 (case, noise seed) pairs over seeds 0-5 (re-counted
+2026-12-17). In the other one (wall friction, seed 2) wall cohesion ranks first by Delta
+BIC, -101.4 against -80.8, and is rejected for its held-out prediction, so wall friction
+is still the one chosen: a statistical workflow, not an oracle.
 """
 
 import json
@@ -106,6 +110,54 @@ def test_calibration_recovers_parameters_with_honest_uncertainty():
     assert abs(est["mu_r"] - 0.2) < 3 * se["mu_r"] and abs(est["mu_s"] - 0.4) < 3 * se["mu_s"]
     assert cal.p_value > 0.01 and cal.determined == {"mu_r": "well", "mu_s": "well"}
     assert cal.sim_std.min() > 0.1  # the seed-to-seed spread is estimated, not assumed
+
+
+class SaturatingForward:
+    """Heap-like observations that saturate with mu_r, as the sphere heap's angle does
+    above mu_r 0.3 (each rises as 1 - exp(-mu_r / 0.1)), with seed noise."""
+
+    BASE = {"angle_of_repose_deg": (24.0, 25.0), "heap_height_mm": (6.0, 9.0),
+            "heap_mass_g": (2.5, 3.5), "bulk_density_kg_m3": (560.0, -40.0)}
+
+    def __init__(self, measured, noise=0.003):
+        self.measured, self.noise = measured, noise
+        self.n_simulated = 0
+
+    def parameters(self, s):
+        return {**discrepancy.DEFAULT_FIXED, **s}
+
+    def mean(self, p):
+        rise = 1 - np.exp(-p["mu_r"] / 0.1)
+        return np.array([self.BASE[m][0] + self.BASE[m][1] * rise for m in self.measured.measure])
+
+    def __call__(self, sets, seeds):
+        out = []
+        for s in sets:
+            p = self.parameters(s)
+            rows = []
+            for sd in seeds:
+                rng = np.random.default_rng(zlib.crc32(json.dumps([p, sd], sort_keys=True).encode()))
+                rows.append(self.mean(p) * (1 + self.noise * rng.normal(size=len(self.measured))))
+            out.append(rows)
+        self.n_simulated += len(sets) * len(seeds)
+        return np.array(out)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_calibration_finds_the_knee_of_a_saturating_response(seed):
+    """A quadratic over mu_r 0.01-0.5 cannot follow a response that saturates, and its
+    minimum can miss the knee at 0.3 (for design seed 0: 0.38 +- 0.09 with chi^2 15.5 on 6
+    degrees of freedom before the fix, 0.299 +- 0.013 with chi^2 0.3 after); the simulated
+    design point that fits best is then refined and confirmed too. Seen with the heap twin: a clump heap's effective mu_r came out 0.44
+    in one of five replications, where direct simulation gives chi^2 5.6 at 0.25 against
+    20.6 at 0.45."""
+    m = discrepancy.heap_template()
+    fwd = SaturatingForward(m)
+    m.value = fwd.mean(fwd.parameters({"mu_r": 0.3}))
+    m.uncertainty = 0.01 * np.abs(m.value)
+    cal = discrepancy.calibrate(m, fwd, ["mu_r"], n_rep=3, seed=seed)
+    assert abs(cal.estimate[0] - 0.3) < 3 * cal.stderr[0], (cal.estimate, cal.stderr)
+    assert cal.p_value > 0.5       # the model is exact: chi^2 is the small seed noise only
 
 
 def test_trade_off_is_named():
@@ -202,12 +254,15 @@ def test_the_suggested_measurement_names_the_hidden_mechanism():
     unmeasured speeds: the two lowest, 2 and 5 rpm (where the wall-cohesion term is
     largest), lead and tell them apart, which the data cannot; once the first suggestion
     is measured (the same truth, new noise), wall cohesion is named first and chosen, far
-    ahead of wall friction.  (The two lead by near-equal scores, 65.0 and 66.2 on
-    2026-12-17, with either first depending on the machine's floating-point paths: 2 led
-    on an Intel Xeon, 5 leads on an AMD EPYC with the same code; the test takes the
-    suggestion as given.)"""
+    ahead of wall friction.  (The two lead by near-equal scores, 67.1 and 66.0 with 10 rpm
+    at 65.6, and which comes first has depended on the machine's floating-point paths: 2
+    led on an Intel Xeon, 5 on an AMD EPYC with the same code; the test takes the
+    suggestion as given.  Noise seed 0: the tie is this test's premise, and the seed 2
+    used before 2026-12-17 no longer ties once the calibration refines its best simulated
+    point too, which lowers the base chi^2 from 47.8 to 37.2 at seed 0 and from 45.9 to
+    41.8 at seed 2.)"""
     hidden, rpms = {"wall_ced": 2e4}, (20, 25, 30, 40, 50)
-    m, fwd = analytic_case(hidden, rpms=rpms, seed=2)
+    m, fwd = analytic_case(hidden, rpms=rpms, seed=0)
     res = discrepancy.diagnose(m, fwd, free=["mu_r", "mu_s"], n_rep=3,
                                holdout=np.zeros(len(m), bool))
     top = res["candidates"][0]
@@ -341,7 +396,6 @@ def heap_cache(tmp_path_factory):
 TWIN_CASES = [
     # (hidden extension, fixed ced, the hidden mechanism)
     ({"cohesion_range": 0.03}, 5000.0, "cohesion range"),
-    ({"rolling_damping": 0.5}, 0.0, "EPSD rolling damping"),
     ({}, 0.0, None),  # the null case: no hidden extension
 ]
 
@@ -354,13 +408,14 @@ def test_twin_hidden_extension_is_detected(hidden, ced, name, heap_cache, tmp_pa
     (Delta BIC < -6), an extension is chosen and it lowers the error on the held-out lift
     speed; with nothing hidden, nothing is claimed.  NOT asserted, because these data do
     not support it: that the hidden mechanism ranks first.  Four numbers per condition
-    (angle, height, mass on the support, bulk density) leave wall friction, rolling
-    damping and cohesion range nearly collinear once mu_r has absorbed its share (in the
-    cohesion-range case wall friction ranks first: Delta BIC -22.9 against -19.4, and its
-    refit ends at its bound); naming the mechanism needs a second instrument, whose cost
-    is beyond this suite's budget on two CPU cores: benchmarks/hidden_mechanisms.py runs
-    the same cases with the drum twin added (see test_analytic_hidden_mechanism_is_named
-    for the ranking itself)."""
+    (angle, height, mass on the support, bulk density) leave wall friction and cohesion
+    range nearly collinear once mu_r has absorbed its share (wall friction ranks first:
+    Delta BIC -22.9 against -19.4, and its refit ends at its bound); naming the mechanism
+    needs another measurement (test_twin_plan_separates_what_heap_data_cannot) or a
+    second instrument, whose cost is beyond this suite's budget on two CPU cores:
+    benchmarks/hidden_mechanisms.py runs the same cases with the drum twin added (see
+    test_analytic_hidden_mechanism_is_named for the ranking itself).  Rolling damping
+    hidden is test_twin_hidden_rolling_damping_is_absorbed_by_rolling_friction."""
     fixed = dict(discrepancy.DEFAULT_FIXED, ced=ced)
     m = discrepancy.synthetic_measured(dict(fixed, mu_r=0.15, **hidden), cache=heap_cache / "truth")
     assert np.all(np.isfinite(m.value))
@@ -385,10 +440,12 @@ def test_twin_hidden_shape_is_absorbed_by_rolling_friction(heap_cache, tmp_path)
     """Elongated particles (AR 2 clumps, mu_r 0.15) measured, spheres as the base model,
     mu_r free, heap data alone (``micro``, lift 40 and 80 mm/s, 80 held out).  What these
     data support, asserted: nothing.  The spheres' rolling friction absorbs the shape
-    (fitted 0.21 +- 0.01, five standard errors above the truth, p = 0.22; 0.32 +- 0.02
-    on another machine before 2026-12-17: the same code on an AMD EPYC instead of an
-    Intel Xeon, whose rounding sends the chaotic heaps elsewhere; older numpy and scipy
-    did not bring 0.32 back), so the fit looks fine, no extension
+    (fitted 0.215 +- 0.014, 4.5 standard errors above the truth, p = 0.28; 0.32 +- 0.02
+    on an Intel Xeon before 2026-12-17, where the chaotic heaps went elsewhere and the
+    calibration, before it refined its best simulated point too, could end on the far
+    side of the sphere heap's saturation; five replications with fresh seeds give
+    0.215-0.239 in four, and 0.37 where the truth's heaps came out on the plateau:
+    benchmarks/RESULTS.md), so the fit looks fine, no extension
     is warranted and the shape candidate explains none of the (noise-sized) residual.
     This is the reason rolling friction stands in for shape in DEM (Jenkins 2024, Sect.
     5.6.4) and why a calibrated mu_r is an effective value: telling shape from rolling
@@ -399,19 +456,47 @@ def test_twin_hidden_shape_is_absorbed_by_rolling_friction(heap_cache, tmp_path)
                                        cache=heap_cache / "truth-shape")
     fwd = discrepancy.TwinForward(m, "micro", fixed=fixed, cache=heap_cache)
     held = discrepancy.parse_holdout(m, ["lift_mm_s=80"])
-    res = discrepancy.diagnose(m, fwd, free=["mu_r"], holdout=held, n_rep=3, n_probe=2)
+    # only the shape candidate is probed: with the base misfit not significant nothing is
+    # chosen whatever the candidates, and each candidate's evidence is its own
+    shape_only = [c for c in discrepancy.CANDIDATES if c.name == "particle shape (aspect ratio)"]
+    res = discrepancy.diagnose(m, fwd, free=["mu_r"], holdout=held, n_rep=3, n_probe=2,
+                               candidates=shape_only)
     assert res["p_value_base"] > 0.01 and res["chosen"] is None, res["verdict"]
     mu_r = res["base"]["estimate"]["mu_r"]
     se = res["base"]["stderr"]["mu_r"]
     assert mu_r - 0.15 > 3.0 * se, (mu_r, se)
-    shape = next(c for c in res["candidates"] if c["name"] == "particle shape (aspect ratio)")
+    shape, = res["candidates"]
+    assert shape["name"] == "particle shape (aspect ratio)"
     assert not shape["delta_bic"] < -6.0
 
 
 
-def _rolling_damping_case(heap_cache):
-    """The rolling-damping case of test_twin_hidden_extension_is_detected, from its cache."""
-    hidden, ced, _ = TWIN_CASES[1]
+@pytest.mark.xdist_group("discrepancy")
+def test_twin_hidden_rolling_damping_is_absorbed_by_rolling_friction(heap_cache):
+    """EPSD rolling damping 0.5 hidden (mu_r 0.15), mu_r free, heap data alone
+    (``micro``, lift 40 and 80 mm/s, 80 held out).  What these data support, asserted:
+    the misfit is detected, but rolling friction takes the damping up: fitted 0.46 +-
+    0.02, on the sphere heap's plateau (its angle saturates above 0.3) near the bound
+    0.5, and no candidate explains what is left (the best Delta BIC is -0.1), so nothing
+    is claimed.  Before 2026-12-17 the calibration stopped at 0.36 with chi^2 26 instead of
+    15; candidates then explained its leftover (wall friction -21.6, rolling damping
+    -18.3), and this case passed as 'detected'.  That was the calibration's misfit, not
+    the data's (benchmarks/RESULTS.md)."""
+    fixed = dict(discrepancy.DEFAULT_FIXED, ced=0.0)
+    m = discrepancy.synthetic_measured(dict(fixed, mu_r=0.15, rolling_damping=0.5),
+                                       cache=heap_cache / "truth")
+    fwd = discrepancy.TwinForward(m, "micro", fixed=fixed, cache=heap_cache)
+    held = discrepancy.parse_holdout(m, ["lift_mm_s=80"])
+    res = discrepancy.diagnose(m, fwd, free=["mu_r"], holdout=held, n_rep=3, n_probe=2)
+    assert res["p_value_base"] < 0.01            # the misfit is detected
+    assert res["base"]["estimate"]["mu_r"] > 0.4  # rolling friction took the damping up
+    assert res["chosen"] is None and "no extension warranted" in res["verdict"], res["verdict"]
+    assert all(not c["delta_bic"] < -6.0 for c in res["candidates"])
+
+
+def _cohesion_range_case(heap_cache):
+    """The cohesion-range case of test_twin_hidden_extension_is_detected, from its cache."""
+    hidden, ced, _ = TWIN_CASES[0]
     fixed = dict(discrepancy.DEFAULT_FIXED, ced=ced)
     m = discrepancy.synthetic_measured(dict(fixed, mu_r=0.15, **hidden), cache=heap_cache / "truth")
     fwd = discrepancy.TwinForward(m, "micro", fixed=fixed, cache=heap_cache)
@@ -426,15 +511,16 @@ def _pair(table, a, b):
 
 @pytest.mark.xdist_group("discrepancy")
 def test_twin_plan_separates_what_heap_data_cannot(heap_cache, tmp_path):
-    """The heap twin itself (``micro``, rolling damping 0.5 hidden, lift 40 and 80 mm/s):
-    wall friction and rolling damping both explain the misfit (Delta BIC -21.6 and -18.3,
-    3.3 apart, not strong).  The plan simulates the base model and both at their fitted
-    values at the lift speeds not measured (10, 20, 60, 120 mm/s) and finds one that
-    would separate the two, which the data cannot; the report says so, with the cost.
-    (What happens once that speed is measured: test_twin_plan_outcome, -m slow.)"""
-    m, fwd, res, _ = _rolling_damping_case(heap_cache)
+    """The heap twin itself (``micro``, cohesion range 0.03 at CED 5e3 hidden, lift 40
+    and 80 mm/s): wall friction and cohesion range both explain the misfit (Delta BIC
+    -22.9 and -19.4, 3.5 apart, not strong).  The plan simulates the base model and both
+    at their fitted values at the lift speeds not measured (10, 20, 60, 120 mm/s) and
+    finds one that would separate the two (10 mm/s, expected |Delta BIC| 6.2), which the
+    data cannot; the report says so, with the cost.  (What happens once that speed is
+    measured: test_twin_plan_outcome, -m slow.)"""
+    m, fwd, res, _ = _cohesion_range_case(heap_cache)
     names = [c["name"] for c in res["candidates"][:2]]
-    assert set(names) == {"wall friction", "EPSD rolling damping"}, res["candidates"][:3]
+    assert set(names) == {"wall friction", "cohesion range"}, res["candidates"][:3]
     sug = discrepancy.suggest_measurements(m, fwd, res)
     assert {x["name"] for x in sug["models"]} >= {"base model", *names}
     assert not _pair(sug["current"], *names)["separated"]
@@ -450,13 +536,13 @@ def test_twin_plan_separates_what_heap_data_cannot(heap_cache, tmp_path):
 
 @pytest.mark.slow
 def test_twin_plan_outcome(heap_cache):
-    """The plan's first lift speed measured (the same truth, new noise) and the diagnosis
-    rerun: wall friction falls far behind rolling damping, as the plan expected.  What
-    it does not do here: name rolling damping first.  With the new speed, particle shape
-    and the size distribution's width rise beside it (Delta BIC -20.1, -17.3 and -16.1
-    when this was written): heap data alone, even at three lift speeds, cannot tell
-    those three apart.  About 20 minutes on one core."""
-    m, fwd, res, truth = _rolling_damping_case(heap_cache)
+    """The plan's first lift speed (10 mm/s) measured (the same truth, new noise) and the
+    diagnosis rerun: cohesion range, the hidden mechanism, is named first and chosen
+    (Delta BIC -66.3), and wall friction falls out of the tie (-61.6, 4.7 behind, less
+    than the 6.2 the plan expected); rolling damping follows at -58.6 (measured
+    2026-12-17, 14 min on one core for the rerun).  Heap data at three lift speeds name
+    the mechanism here, but not by a strong margin."""
+    m, fwd, res, truth = _cohesion_range_case(heap_cache)
     sug = discrepancy.suggest_measurements(m, fwd, res)
     first = sug["options"][0]
     t = discrepancy.heap_template((first["value"],))
@@ -467,7 +553,8 @@ def test_twin_plan_outcome(heap_cache):
                                 free=["mu_r"], holdout=discrepancy.parse_holdout(both, ["lift_mm_s=80"]),
                                 n_rep=3, n_probe=2)
     bic = {c["name"]: c["delta_bic"] for c in res2["candidates"]}
-    assert bic["wall friction"] - bic["EPSD rolling damping"] > 6.0, bic
+    assert res2["candidates"][0]["name"] == "cohesion range" == res2["chosen"], bic
+    assert bic["wall friction"] - bic["cohesion range"] > 2.0, bic
 
 
 @pytest.mark.slow
