@@ -432,6 +432,13 @@ def _chi2(r):
     return float(np.sum(r * r))
 
 
+def _rows_chi2(measured: Measured, Y: np.ndarray, sig: np.ndarray, use: np.ndarray) -> list:
+    """chi^2 of each simulated row of Y against the data (inf where a used value is
+    missing)."""
+    return [_chi2(((measured.value - y) / sig)[use]) if np.all(np.isfinite(y[use])) else np.inf
+            for y in Y]
+
+
 def _confirm(measured, forward, params, use, free, n_rep, surface=None):
     Y = forward([params], list(range(n_rep)))[0]
     sim = np.nanmean(Y, axis=0)
@@ -536,8 +543,7 @@ def calibrate(measured: Measured, forward: TwinForward, free=("restitution", "mu
     def chi2(theta):
         return _chi2(((measured.value - surf(theta)[0]) / sig)[use])
 
-    order = np.argsort([_chi2(((measured.value - y) / sig)[use]) if np.all(np.isfinite(y[use]))
-                        else np.inf for y in Y])
+    order = np.argsort(_rows_chi2(measured, Y, sig, use))
     theta = _minimise(chi2, lo, hi, [X[i] for i in order[:4]])
 
     def refine_and_confirm(start, k):
@@ -557,24 +563,23 @@ def calibrate(measured: Measured, forward: TwinForward, free=("restitution", "mu
             theta_s = _minimise(lambda t: _chi2(((measured.value - surf_s(t)[0]) / sig_s)[use]),
                                 llo, lhi, [start, (llo + lhi) / 2])
         params = forward.parameters(dict(zip(free, map(float, theta_s))))
-        return (theta_s, params, surf_s, Xs, Ys,
-                _confirm(measured, forward, params, use, free, n_rep, surf_s))
+        confirmed = _confirm(measured, forward, params, use, free, n_rep, surf_s)
+        return theta_s, params, surf_s, Xs, Ys, confirmed
 
     fit = refine_and_confirm(theta, 0)
-    # A quadratic cannot follow a saturating response (the heap's angle above mu_r 0.3):
-    # its minimum can miss the best region. When a simulated design point (one seed, so
-    # its chi^2 carries the full seed scatter) fits better than the confirmed optimum,
-    # the refinement is repeated around it and the lower confirmed chi^2 is kept.
-    Xall = np.vstack([X, fit[3]])
-    Yall = np.vstack([Y, fit[4]])
-    sim_std, c2 = fit[5][2], fit[5][4]
-    sig1 = np.sqrt(measured.uncertainty**2 + sim_std**2)
-    direct = [_chi2(((measured.value - y) / sig1)[use]) if np.all(np.isfinite(y[use]))
-              else np.inf for y in Yall]
-    i = int(np.argmin(direct))
-    if refine and direct[i] < c2:
-        other = refine_and_confirm(Xall[i], 1)
-        fit = min(fit, other, key=lambda f: f[5][4])
+    if refine:
+        # A quadratic cannot follow a saturating response (the heap's angle above mu_r
+        # 0.3): its minimum can miss the best region. When a simulated design point (one
+        # seed, so its chi^2 carries the full seed scatter) fits better than the
+        # confirmed optimum, the refinement is repeated around it and the lower
+        # confirmed chi^2 is kept.
+        _, _, _, Xs, Ys, (_, _, sim_std, _, c2, *_) = fit
+        Xall, Yall = np.vstack([X, Xs]), np.vstack([Y, Ys])
+        direct = _rows_chi2(measured, Yall, np.sqrt(measured.uncertainty**2 + sim_std**2), use)
+        i = int(np.argmin(direct))
+        if direct[i] < c2:
+            other = refine_and_confirm(Xall[i], 1)
+            fit = min(fit, other, key=lambda f: f[5][4])   # f[5][4]: confirmed chi^2
     theta, params, surf, X, Y, confirmed = fit
     Yc, sim, sim_std, sigma, c2, dof, J, se, corr = confirmed
     cal = Calibration(params, free, np.asarray(theta), se, corr, sim, sim_std, sigma, use,
