@@ -20,6 +20,9 @@ from demwarp.simulation import Simulation
 from studies.discrepancy import finer_preset
 from twins import common, heap
 
+# one worker runs the module, so its module fixture (the expensive batch) runs once
+pytestmark = pytest.mark.xdist_group("coarse_grain")
+
 K = 1.5
 SEEDS = [0, 1, 2]
 BASE = {"restitution": 0.5, "mu_s": 0.5, "mu_r": 0.05, "ced": 0.0}

@@ -16,6 +16,9 @@ import pytest
 
 from twins import drum
 
+# one worker runs the module, so its module fixture (the expensive batch) runs once
+pytestmark = pytest.mark.xdist_group("drum")
+
 LOW_MUR = {"restitution": 0.5, "mu_s": 0.5, "mu_r": 0.05, "ced": 0.0}
 HIGH_MUR = dict(LOW_MUR, mu_r=0.4)
 COHESIVE = dict(LOW_MUR, ced=5.0e4)

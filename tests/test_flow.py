@@ -17,6 +17,9 @@ import pytest
 from twins import common
 from twins import flow
 
+# one worker runs the module, so its module fixture (the expensive batch) runs once
+pytestmark = pytest.mark.xdist_group("flow")
+
 COHESIVE = {"ced": 5.0e4}
 REQUIRED = ("orifice_mm", "mass_flow_g_s", "flowing", "beverloo_C", "beverloo_Dmin_mm",
             "bulk_density_kg_m3", "flowing_density_kg_m3", "n_particles", "parameters",

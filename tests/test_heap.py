@@ -21,6 +21,9 @@ from demwarp import io
 from twins import common
 from twins import heap
 
+# one worker runs the module, so its module fixture (the expensive batch) runs once
+pytestmark = pytest.mark.xdist_group("heap")
+
 BASE = {"restitution": 0.5, "mu_s": 0.5, "mu_r": 0.1, "ced": 0.0}
 SETS = [BASE] * 5 + [{"mu_r": 0.01}, {"mu_r": 0.4}, {"ced": 3.0e4},
                      {"restitution": 0.1}, {"restitution": 0.9},
