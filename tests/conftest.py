@@ -11,8 +11,8 @@ import warp as wp
 
 _worker = os.environ.get("PYTEST_XDIST_WORKER", "main")
 _cache = Path(os.environ.get("DEMWARP_TEST_CACHE", tempfile.gettempdir())) / f"demwarp-warp-cache-{_worker}"
-wp.config.kernel_cache_dir = str(_cache)
-os.environ["WARP_CACHE_PATH"] = str(_cache)  # and the command lines the tests start
+# read by Warp when it starts, here and in the command lines the tests start
+os.environ["WARP_CACHE_PATH"] = str(_cache)
 wp.config.log_level = wp.LOG_WARNING
 
 SHARED = Path(__file__).resolve().parents[2] / "shared"
