@@ -72,5 +72,6 @@ for T in "$@"; do
     *) echo "unknown task $T" ;;
   esac
   echo "rc $? $(date -u +%T)"; tail -25 $L
+  mkdir -p "$OUT/logs" && cp /root/runs/logs/* "$OUT/logs/" && cp /root/runs/*.csv "$OUT/" 2>/dev/null
 done
 mkdir -p "$OUT" && tar -czf "$OUT/runs.tgz" -C /root --exclude=runs/.restored runs && ls -la "$OUT"

@@ -69,3 +69,23 @@ def test_fig12_small_flank_fit_as_the_readme_says():
     assert all(means[k]["angle_of_repose_deg"] > paper[k] for k in flank)
     # the low-friction curve at mu_s 0.2 is steeper than the paper's at mu_r 0.2
     assert means[(0.2, 0.2)]["angle_of_repose_flank_deg"] - paper[(0.2, 0.2)] > 5.0
+
+
+def test_fig12_paper_flank_fit_as_the_readme_says():
+    """At `paper` (the reference's particles, H100, 2 seeds), with mu_s 0.15 as the
+    paper's low-friction curve, the flank fit lies within 4.5 deg of all four quoted
+    values (mean absolute difference 2.3 deg), the triangle 3-12 deg above them (mean
+    8.3), and the triangle's gap grows with mu_r at mu_s 1.0 (+3.0 to +7.2)."""
+    means = _fig12_means("heap-fig12-paper.csv")
+    paper = _compare().FIG12
+    points = ((1.0, 0.01), (1.0, 0.2), (0.15, 0.01), (0.15, 0.2))
+    flank = [means[k]["angle_of_repose_flank_deg"] - paper[k] for k in points]
+    triangle = [means[k]["angle_of_repose_deg"] - paper[k] for k in points]
+    assert max(abs(d) for d in flank) < 4.5, flank
+    assert sum(abs(d) for d in flank) / 4 == pytest.approx(2.33, abs=0.01)
+    assert min(triangle) > 2.9 and sum(triangle) / 4 == pytest.approx(8.30, abs=0.01)
+    assert triangle[1] - triangle[0] > 4.0
+    # the paper's rise with rolling friction at mu_s 1.0 (17.1 deg), by the flank fit
+    rise = (means[(1.0, 0.2)]["angle_of_repose_flank_deg"]
+            - means[(1.0, 0.01)]["angle_of_repose_flank_deg"])
+    assert rise == pytest.approx(20.04, abs=0.01)
