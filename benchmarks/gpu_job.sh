@@ -3,9 +3,8 @@
 #
 # Here, once:   bash benchmarks/gpu_job.sh prepare
 #   the Warp wheel in three parts (.whl1-3, the same Warp as the CPU side), the other
-#   wheels the GPU machine lacks (.whlx), the code of 854f8e6 (the baseline before the
-#   device-side measurements, .gpujob/old) and this tree with benchmarks/pair_once.patch
-#   applied (.gpujob/paironce).  All are git-ignored (.git/info/exclude).
+#   wheels the GPU machine lacks (.whlx) and the code of 854f8e6 (the baseline before the
+#   device-side measurements, .gpujob/old).  All are git-ignored (.git/info/exclude).
 # Then three calls of the device tool: carry [".whl1"] `mkdir -p /root/wch && cp .whl1/*
 #   /root/wch/`; carry [".whl2"] `cp .whl2/* /root/wch/`; carry [".whl3", ".whlx",
 #   ".gpujob"] `cp .whl3/part.* /root/wch/ && W=/root/$(cat .whl3/NAME) && cat
@@ -15,8 +14,7 @@
 #
 # Tasks: fig12 | fig10 (examples/jenkins2024/fig12_heap.py at paper, 2 seeds);
 #   bench-new-TWIN-N | bench-old-TWIN-N (benchmarks/study.py at tiny, N samples, this
-#   tree or 854f8e6); engine-new | engine-paironce (benchmarks/engine.py, this tree or
-#   with the pair-once patch); study-TWIN-BATCH (demwarp study run jenkins2024 at tiny,
+#   tree or 854f8e6); engine-new (benchmarks/engine.py); study-TWIN-BATCH (demwarp study run jenkins2024 at tiny,
 #   resumable).  Each task runs in what is left of the budget [s]; everything is written
 #   under /root/runs and comes back as $OUT/runs.tgz (put it in .gpuout/ to carry it into
 #   the next machine, where it is unpacked first).
@@ -24,13 +22,11 @@ set -u
 if [ "${1:-}" = prepare ]; then
   set -e
   bash ../shared/tools/prepare-warp-wheel.sh "$(python3 -c 'import warp; print(warp.__version__)' 2>/dev/null || echo 1.20.1)"
-  mkdir -p .whlx .gpujob/old .gpujob/paironce
+  mkdir -p .whlx .gpujob/old
   python3 -m pip download -q --no-deps --only-binary=:all: --python-version 3.12 \
     --platform manylinux_2_28_x86_64 -d .whlx netCDF4 cftime SALib multiprocess dill \
     pyDOE3 tomli-w meshio
   git archive 854f8e6 demwarp twins studies benchmarks | tar -x -C .gpujob/old
-  git archive HEAD demwarp twins studies benchmarks | tar -x -C .gpujob/paironce
-  git apply --directory=.gpujob/paironce benchmarks/pair_once.patch
   for p in /.whl1/ /.whl2/ /.whl3/ /.whlx/ /.gpujob/ /.gpuout/ /runs/; do
     grep -qxF "$p" .git/info/exclude || echo "$p" >> .git/info/exclude
   done
@@ -63,9 +59,6 @@ for T in "$@"; do
         timeout $LEFT python3 benchmarks/study.py --device cuda --preset tiny --samples $N \
         --twins $TW --json) > $L 2>&1 ;;
     engine-new) timeout $LEFT python3 benchmarks/engine.py --device cuda --json > $L 2>&1 ;;
-    engine-paironce) (cd .gpujob/paironce && PYTHONPATH=/root/site:$PWD \
-        WARP_CACHE_PATH=/root/wcache-po timeout $LEFT python3 benchmarks/engine.py \
-        --device cuda --json) > $L 2>&1 ;;
     study-*) IFS=- read -r _ TW B <<< "$T"
       timeout $LEFT python3 -m studies.cli study run jenkins2024 --twin $TW --preset tiny \
         --device cuda --batch-size $B --out /root/runs/$TW-tiny --no-progress > $L 2>&1 ;;
