@@ -14,10 +14,11 @@
 #
 # Tasks: fig12 | fig10 (examples/jenkins2024/fig12_heap.py at paper, 2 seeds);
 #   bench-new-TWIN-N | bench-old-TWIN-N (benchmarks/study.py at tiny, N samples, this
-#   tree or 854f8e6); engine-new (benchmarks/engine.py); study-TWIN-BATCH (demwarp study run jenkins2024 at tiny,
-#   resumable).  Each task runs in what is left of the budget [s]; everything is written
-#   under /root/runs and comes back as $OUT/runs.tgz (put it in .gpuout/ to carry it into
-#   the next machine, where it is unpacked first).
+#   tree or 854f8e6); engine-new (benchmarks/engine.py); study-TWIN-BATCH (demwarp study
+#   run jenkins2024 at tiny, resumable).  Each task runs in what is left of the budget
+#   [s]; everything is written under /root/runs, packed into $OUT/runs.tgz after each
+#   task (so a call cut short still brings back what finished); put it in .gpuout/ to
+#   carry it into the next machine, where it is unpacked first.
 set -u
 if [ "${1:-}" = prepare ]; then
   set -e
@@ -65,6 +66,6 @@ for T in "$@"; do
     *) echo "unknown task $T" ;;
   esac
   echo "rc $? $(date -u +%T)"; tail -25 $L
-  mkdir -p "$OUT/logs" && cp /root/runs/logs/* "$OUT/logs/" && cp /root/runs/*.csv "$OUT/" 2>/dev/null
+  mkdir -p "$OUT" && tar -czf "$OUT/runs.tgz" -C /root --exclude=runs/.restored runs
 done
-mkdir -p "$OUT" && tar -czf "$OUT/runs.tgz" -C /root --exclude=runs/.restored runs && ls -la "$OUT"
+ls -la "$OUT"
