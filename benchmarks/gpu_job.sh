@@ -14,11 +14,13 @@
 #
 # Tasks: fig12 | fig10 (examples/jenkins2024/fig12_heap.py at paper, 2 seeds);
 #   bench-new-TWIN-N | bench-old-TWIN-N (benchmarks/study.py at tiny, N samples, this
-#   tree or 854f8e6); engine-new (benchmarks/engine.py); study-TWIN-BATCH (demwarp study
-#   run jenkins2024 at tiny, resumable).  Each task runs in what is left of the budget
-#   [s]; everything is written under /root/runs, packed into $OUT/runs.tgz after each
-#   task (so a call cut short still brings back what finished); put it in .gpuout/ to
-#   carry it into the next machine, where it is unpacked first.
+#   tree or 854f8e6); engine-new (benchmarks/engine.py); study-TWIN-BATCH[-PRESET[-N]]
+#   (demwarp study run jenkins2024 at PRESET, default tiny, its first N samples if given,
+#   resumable).  Tasks joined by commas ("A,B") run at the same time on the one card.
+#   Each group runs in what is left of the budget [s].  Everything is written under
+#   /root/runs and packed into $OUT/runs.tgz after each group (so a call cut short still
+#   brings back what finished); put it in .gpuout/ to carry it into the next machine,
+#   where it is unpacked first.
 set -u
 if [ "${1:-}" = prepare ]; then
   set -e
@@ -44,11 +46,8 @@ if [ -f .gpuout/runs.tgz ] && [ ! -f /root/runs/.restored ]; then
 fi
 nvidia-smi --query-gpu=name,driver_version,memory.total,utilization.gpu --format=csv | tee -a /root/runs/logs/card.txt
 python3 -c "import warp as wp; wp.init(); print('warp', wp.__version__)" 2>&1 | tail -1
-for T in "$@"; do
-  LEFT=$((BUDGET - ($(date +%s) - START)))
-  if [ $LEFT -lt 30 ]; then echo "SKIP $T (left $LEFT s)"; continue; fi
-  echo "=== $T (left $LEFT s) $(date -u +%T)"
-  L=/root/runs/logs/$T.log
+task() {  # task T LEFT: one task, its log in /root/runs/logs/T.log
+  local T=$1 LEFT=$2 L=/root/runs/logs/$1.log TW B P N
   case $T in
     fig12|fig10) timeout $LEFT python3 examples/jenkins2024/fig12_heap.py --figure ${T#fig} \
         --preset paper --device cuda --seeds 0 1 --out /root/runs/$T-paper.csv > $L 2>&1 ;;
@@ -60,12 +59,21 @@ for T in "$@"; do
         timeout $LEFT python3 benchmarks/study.py --device cuda --preset tiny --samples $N \
         --twins $TW --json) > $L 2>&1 ;;
     engine-new) timeout $LEFT python3 benchmarks/engine.py --device cuda --json > $L 2>&1 ;;
-    study-*) IFS=- read -r _ TW B <<< "$T"
-      timeout $LEFT python3 -m studies.cli study run jenkins2024 --twin $TW --preset tiny \
-        --device cuda --batch-size $B --out /root/runs/$TW-tiny --no-progress > $L 2>&1 ;;
-    *) echo "unknown task $T" ;;
+    study-*) IFS=- read -r _ TW B P N <<< "$T"; P=${P:-tiny}
+      timeout $LEFT python3 -m studies.cli study run jenkins2024 --twin $TW --preset $P \
+        --device cuda --batch-size $B ${N:+--limit $N} --out /root/runs/$TW-$P \
+        --no-progress > $L 2>&1 ;;
+    *) echo "unknown task $T" > $L; false ;;
   esac
-  echo "rc $? $(date -u +%T)"; tail -25 $L
+  echo "rc $? $T $(date -u +%T)"; tail -25 $L
+}
+for G in "$@"; do  # a group "A,B" runs its tasks at the same time (the card is shared)
+  LEFT=$((BUDGET - ($(date +%s) - START)))
+  if [ $LEFT -lt 30 ]; then echo "SKIP $G (left $LEFT s)"; continue; fi
+  echo "=== $G (left $LEFT s) $(date -u +%T)"
+  for T in ${G//,/ }; do task $T $LEFT > /root/runs/logs/$T.summary 2>&1 & done
+  wait
+  for T in ${G//,/ }; do cat /root/runs/logs/$T.summary; done
   mkdir -p "$OUT" && tar -czf "$OUT/runs.tgz" -C /root --exclude=runs/.restored runs
 done
 ls -la "$OUT"

@@ -1,6 +1,7 @@
 """demwarp's first-order indices of the jenkins2024 study against the reference's.
 
     python examples/jenkins2024/compare.py DIR [--heap-results RESULTS.nc]
+                                               [--flow-results RESULTS.nc]
 
 ``DIR`` holds ``heap-sensitivity.nc``, ``drum-sensitivity.nc`` and ``flow-sensitivity.nc``
 (``demwarp study analyze`` of each twin's run of the Table 2 grid, copied under those
@@ -18,6 +19,7 @@ import math
 import sys
 from pathlib import Path
 
+import numpy as np
 import xarray as xr
 
 # (figure, twin, measure, rpm or None, term, paper's first-order index); "about" values
@@ -54,6 +56,9 @@ PAPER = [
 # (0.15 and 0.2): its values are set against both
 FIG12 = {(1.0, 0.01): 18.8, (1.0, 0.2): 35.9, (0.2, 0.01): 6.5, (0.2, 0.2): 18.8,
          (0.15, 0.01): 6.5, (0.15, 0.2): 18.8}
+# Beverloo's c over the grid (Section 5.6.7, as read from the text): with the flowing
+# density 0.54-0.68, with the bulk density 0.35-0.65
+BEVERLOO_RANGE = {"beverloo_c_flowing": (0.54, 0.68), "beverloo_c": (0.35, 0.65)}
 FILES = {"heap": "heap-sensitivity.nc", "drum": "drum-sensitivity.nc",
          "flow": "flow-sensitivity.nc"}
 
@@ -108,6 +113,23 @@ def fig12_table(results_nc) -> list[dict]:
     return rows
 
 
+def beverloo_table(results_nc) -> list[dict]:
+    """Beverloo's c over the flow study's samples with a fit, with the flowing density and
+    with the bulk density: the range, the 5-95 % range and the median, beside the paper's
+    range."""
+    ds = xr.open_dataset(results_nc).load()
+    ok = (ds["status"].astype(str) == "ok").values
+    rows = []
+    for key, (lo, hi) in BEVERLOO_RANGE.items():
+        v = ds[key].values[ok] if key in ds else np.array([])
+        v = v[np.isfinite(v)]
+        q = np.quantile(v, [0.0, 0.05, 0.5, 0.95, 1.0]) if len(v) else [math.nan] * 5
+        rows.append(dict(measure=key, paper_low=lo, paper_high=hi, n=int(len(v)),
+                         min=float(q[0]), p05=float(q[1]), median=float(q[2]),
+                         p95=float(q[3]), max=float(q[4])))
+    return rows
+
+
 def markdown(rows) -> str:
     out = ["| figure | measure | rpm | parameter | paper | demwarp S (95 %) | difference | "
            "paper outside the interval |", "|---|---|---|---|---|---|---|---|"]
@@ -131,15 +153,28 @@ def fig12_markdown(rows) -> str:
     return "\n".join(out)
 
 
+def beverloo_markdown(rows) -> str:
+    out = ["| Beverloo c | paper's range | samples | demwarp range | 5-95 % | median |",
+           "|---|---|---|---|---|---|"]
+    for r in rows:
+        out.append(f"| {r['measure']} | {r['paper_low']:.2f}-{r['paper_high']:.2f} | {r['n']} "
+                   f"| {r['min']:.2f}-{r['max']:.2f} | {r['p05']:.2f}-{r['p95']:.2f} "
+                   f"| {r['median']:.2f} |")
+    return "\n".join(out)
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("dir")
     p.add_argument("--heap-results", default=None, metavar="RESULTS.nc",
                    help="also the Fig. 12 angles from the heap study's results.nc")
+    p.add_argument("--flow-results", default=None, metavar="RESULTS.nc",
+                   help="also Beverloo's c over the flow study's results.nc")
     a = p.parse_args(argv)
     try:
         rows = compare(a.dir)
         fig12 = fig12_table(a.heap_results) if a.heap_results else None
+        bev = beverloo_table(a.flow_results) if a.flow_results else None
     except (ValueError, OSError, KeyError) as e:
         print(f"compare.py: {e}", file=sys.stderr)
         return 2
@@ -147,6 +182,9 @@ def main(argv=None) -> int:
     if fig12 is not None:
         print()
         print(fig12_markdown(fig12))
+    if bev is not None:
+        print()
+        print(beverloo_markdown(bev))
     return 0
 
 
