@@ -1,7 +1,8 @@
 """Figures and a Markdown report beside a study's results.
 
 * first-order RS-HDMR indices with 95% intervals, per bulk measure and parameter (the
-  reference study's Fig. 7), and the same by drum speed where the study has ``rpm``;
+  reference study's Fig. 7), and the same by drum speed where the study has ``rpm``
+  (or orifice), also drawn against it (the reference's Fig. 8 and 9);
 * response curves: each measure against each parameter, the others held at their middle
   level, for grid designs; for space-filling designs every sample as a scatter (no
   curve: nothing else is held fixed); axes with units;
@@ -56,6 +57,36 @@ def index_bars(sens: xr.Dataset, path: Path, extra: str | None = None) -> Path:
         ax.legend(fontsize=7, ncol=len(terms))
     fig.tight_layout()
     fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def indices_against(sens: xr.Dataset, extra: str, path: Path) -> Path | None:
+    """First-order indices with 95% intervals against an operating condition (the drum's
+    speed: the reference's Fig. 8 and 9), one panel per measure that varies along it;
+    None if no measure does or the condition has a single value."""
+    values = np.asarray(sens[extra].values, dtype=float)
+    measures = [m for m in sens["measure"].values.tolist()
+                if extra in str(sens.attrs.get(f"dims_{m}", "")).split(", ")]
+    if len(values) < 2 or not measures:
+        return None
+    terms = [t for t in sens["term"].values.tolist() if "/" not in t]
+    ncol = min(3, len(measures))
+    nrow = -(-len(measures) // ncol)
+    fig, axes = plt.subplots(nrow, ncol, figsize=(4.2 * ncol, 3.0 * nrow), squeeze=False)
+    for ax, m in zip(axes.ravel(), measures):
+        for term in terms:
+            sub = sens.sel(measure=m, term=term)
+            ax.errorbar(values, sub["S"].values, yerr=sub["S_conf"].values, marker="o",
+                        capsize=2, label=term)
+        ax.set_title(m, fontsize=9)
+        ax.set_xlabel(extra)
+        ax.set_ylabel("first-order index S")
+    for ax in axes.ravel()[len(measures):]:
+        ax.axis("off")
+    axes[0, 0].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
     plt.close(fig)
     return path
 
@@ -170,6 +201,10 @@ def write_report(run_dir) -> Path:
         p = index_bars(sens, fig_dir / "first_order_indices.png", None if extra is None else extra)
         lines += ["## First-order sensitivity indices (RS-HDMR, 95% intervals)", "",
                   f"![indices](figures/{p.name})", ""]
+        against = None if extra is None else indices_against(
+            sens, extra, fig_dir / f"indices_against_{extra}.png")
+        if against is not None:
+            lines += [f"![indices against {extra}](figures/{against.name})", ""]
         lines += _index_table(sens, extra)
     else:
         lines += ["(no sensitivity.nc: run `demwarp study analyze` for the indices)", ""]

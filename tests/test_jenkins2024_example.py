@@ -16,28 +16,93 @@ def _compare():
     return mod
 
 
-def test_heap_sensitivity_file_layout():
-    sens = xr.open_dataset(EXAMPLE / "heap-sensitivity.nc")
-    assert sens.attrs["twin"] == "heap" and sens.attrs["preset"] == "tiny"
-    assert set(sens["S"].dims) == {"measure", "term"}
-    terms = sens["term"].values.tolist()
-    assert terms[:4] == ["restitution", "mu_s", "mu_r", "ced"]
-    assert "mu_r/ced" in terms
-    assert {"angle_of_repose_deg", "angle_of_repose_flank_deg"} <= set(sens["measure"].values)
-    assert int(sens["n_used"].sel(measure="angle_of_repose_deg")) == 756
+def test_sensitivity_file_layout():
+    """One file per twin, `S[measure, term]` with terms named after the parameters, the
+    drum along its three speeds and the flow along its seven orifices, the whole grid."""
+    for name, twin, preset, extra in (("heap-sensitivity.nc", "heap", "small", None),
+                                      ("heap-tiny-sensitivity.nc", "heap", "tiny", None),
+                                      ("drum-sensitivity.nc", "drum", "tiny", "rpm"),
+                                      ("flow-sensitivity.nc", "flow", "tiny", "orifice_mm")):
+        sens = xr.load_dataset(EXAMPLE / name)
+        assert sens.attrs["twin"] == twin and sens.attrs["preset"] == preset, name
+        assert set(sens["S"].dims) == {"measure", "term"} | ({extra} if extra else set())
+        terms = sens["term"].values.tolist()
+        assert terms[:4] == ["restitution", "mu_s", "mu_r", "ced"] and "mu_r/ced" in terms
+    heap = xr.load_dataset(EXAMPLE / "heap-sensitivity.nc")
+    assert {"angle_of_repose_deg", "angle_of_repose_flank_deg"} <= set(heap["measure"].values)
+    assert int(heap["n_used"].sel(measure="angle_of_repose_deg")) == 756
+    drum = xr.load_dataset(EXAMPLE / "drum-sensitivity.nc")
+    assert drum["rpm"].values.tolist() == [10.0, 30.0, 50.0]
+    # samples are left out only at the speed where they were unsteady
+    used = drum["n_used"].sel(measure="dynamic_angle_deg").values.tolist()
+    assert used == [587, 752, 756]
+    flow = xr.load_dataset(EXAMPLE / "flow-sensitivity.nc")
+    assert flow["orifice_mm"].values.tolist() == [2.0, 4.0, 8.0, 12.0, 18.0, 22.0, 28.0]
+    assert int(flow["n_used"].sel(measure="mass_flow_g_s", orifice_mm=28.0)) == 756
+
+
+def _rows(twin):
+    return [r for r in _compare().compare(EXAMPLE) if r["twin"] == twin]
 
 
 def test_heap_indices_against_the_paper_as_the_readme_says():
-    rows = {r["term"]: r for r in _compare().compare(EXAMPLE) if r["twin"] == "heap"}
-    # the README's table (rounded to 3 decimals there)
-    assert rows["mu_r"]["S"] == pytest.approx(0.446, abs=5e-4)
-    assert rows["ced"]["S"] == pytest.approx(0.353, abs=5e-4)
-    assert rows["mu_s"]["S"] == pytest.approx(0.034, abs=5e-4)
-    assert rows["mu_r"]["outside"] is False and rows["restitution"]["outside"] is False
-    assert rows["ced"]["outside"] is True and rows["mu_s"]["outside"] is True
+    rows = {r["term"]: r for r in _rows("heap")}
+    # the README's table (rounded to 3 decimals there), at `small`
+    assert rows["mu_r"]["S"] == pytest.approx(0.436, abs=5e-4)
+    assert rows["ced"]["S"] == pytest.approx(0.345, abs=5e-4)
+    assert rows["mu_s"]["S"] == pytest.approx(0.061, abs=5e-4)
+    assert [rows[t]["outside"] for t in ("mu_r", "ced", "mu_s", "restitution")] == \
+        [False, True, False, False]
     # the paper's order: mu_r and CED far above mu_s, restitution nothing
     s = {t: r["S"] for t, r in rows.items()}
     assert s["mu_r"] > s["ced"] > 5 * s["mu_s"] > 5 * s["restitution"]
+    # at `tiny` sliding friction's index was half the paper's; cohesion's gap is the same
+    tiny = xr.load_dataset(EXAMPLE / "heap-tiny-sensitivity.nc")["S"].sel(
+        measure="angle_of_repose_deg")
+    assert float(tiny.sel(term="mu_s")) == pytest.approx(0.034, abs=5e-4)
+    assert float(tiny.sel(term="ced")) == pytest.approx(0.353, abs=5e-4)
+
+
+def test_drum_indices_follow_the_papers_trends_with_speed_as_the_readme_says():
+    rows = {(r["measure"], r["rpm"], r["term"]): r for r in _rows("drum")}
+    sens = xr.load_dataset(EXAMPLE / "drum-sensitivity.nc")["S"].sel(
+        measure="dynamic_angle_deg")
+    mu_s = sens.sel(term="mu_s").values
+    mu_r = sens.sel(term="mu_r").values
+    # the paper: mu_s rises (0.12 to 0.26) and mu_r falls (0.51 to 0.30) from 10 to 50 rpm
+    assert mu_s[0] < mu_s[1] < mu_s[2] and mu_r[0] > mu_r[1] > mu_r[2]
+    assert mu_s.round(3).tolist() == [0.202, 0.343, 0.446]
+    assert mu_r.round(3).tolist() == [0.325, 0.215, 0.087]
+    # but at other levels: sliding friction above the paper, rolling friction and
+    # cohesion below it, beyond the intervals
+    assert rows[("dynamic_angle_deg", 30.0, "mu_s")]["diff"] == pytest.approx(0.203, abs=5e-4)
+    assert rows[("dynamic_angle_deg", 30.0, "mu_r")]["diff"] == pytest.approx(-0.255, abs=5e-4)
+    assert rows[("cohesive_index", 30.0, "ced")]["S"] == pytest.approx(0.117, abs=5e-4)
+    assert all(rows[(m, 30.0, t)]["outside"] for m, t in
+               (("dynamic_angle_deg", "mu_s"), ("dynamic_angle_deg", "mu_r"),
+                ("cohesive_index", "ced")))
+    assert rows[("cubic_a", 10.0, "restitution")]["S"] < 0.01
+
+
+def test_flow_indices_and_beverloo_c_as_the_readme_says():
+    rows = {r["term"]: r for r in _rows("flow")}
+    assert rows["ced"]["S"] == pytest.approx(0.041, abs=5e-4)
+    assert rows["mu_r"]["S"] == pytest.approx(0.054, abs=5e-4)
+    # the flow rate at the largest orifice has the paper's order for C
+    w = xr.load_dataset(EXAMPLE / "flow-sensitivity.nc")["S"].sel(
+        measure="mass_flow_g_s", orifice_mm=28.0)
+    got = {t: float(w.sel(term=t)) for t in ("ced", "mu_r", "mu_s", "restitution")}
+    assert got["ced"] == pytest.approx(0.541, abs=5e-4)
+    assert got["mu_r"] == pytest.approx(0.239, abs=5e-4)
+    assert got["ced"] > got["mu_r"] > 5 * max(got["mu_s"], got["restitution"])
+    table = {(r["measure"], r["n_flowing"]): r
+             for r in _compare().beverloo_table(EXAMPLE / "flow-beverloo-tiny.csv")}
+    assert table[("beverloo_c", 0)]["n"] == 488 and table[("beverloo_c", 4)]["n"] == 120
+    four = table[("beverloo_c_flowing", 4)]
+    assert (round(four["p05"], 2), round(four["median"], 2), round(four["p95"], 2)) == \
+        (0.35, 0.44, 0.57)
+    bulk = table[("beverloo_c", 4)]
+    assert (round(bulk["p05"], 2), round(bulk["p95"], 2)) == (0.37, 0.69)
 
 
 def _fig12_means(name):

@@ -14,7 +14,7 @@ import fake_twin  # noqa: E402
 import twins  # noqa: E402
 from studies import designs, runner  # noqa: E402
 from studies.analysis import analyze_run  # noqa: E402
-from studies.report import write_report  # noqa: E402
+from studies.report import indices_against, write_report  # noqa: E402
 
 
 @pytest.fixture
@@ -290,6 +290,10 @@ def test_analyze_and_report(fake, tmp_path):
     text = report.read_text()
     assert "First-order sensitivity indices" in text and "angle_deg" in text
     assert (run / "figures" / "first_order_indices.png").stat().st_size > 1000
+    # the indices against the speed: only the measure along rpm is drawn
+    assert "figures/indices_against_rpm.png" in text
+    assert (run / "figures" / "indices_against_rpm.png").stat().st_size > 1000
+    assert indices_against(sens.sel(rpm=[10.0]), "rpm", tmp_path / "one.png") is None
 
 
 def test_bad_study_input(tmp_path):

@@ -1,7 +1,8 @@
 """demwarp's first-order indices of the jenkins2024 study against the reference's.
 
     python examples/jenkins2024/compare.py DIR [--heap-results RESULTS.nc]
-                                               [--flow-results RESULTS.nc]
+                                               [--flow-results RESULTS.nc|CSV]
+                                               [--write-beverloo CSV]
 
 ``DIR`` holds ``heap-sensitivity.nc``, ``drum-sensitivity.nc`` and ``flow-sensitivity.nc``
 (``demwarp study analyze`` of each twin's run of the Table 2 grid, copied under those
@@ -67,14 +68,19 @@ def _index(sens: xr.Dataset, measure: str, term: str, rpm):
     sel = dict(measure=measure, term=term)
     if rpm is not None:
         sel["rpm"] = rpm
-    return float(sens["S"].sel(sel)), float(sens["S_conf"].sel(sel))
+    # a measure without one of the file's extra dims (Beverloo C has no orifice) is
+    # repeated along it (attribute dims_<measure>): take its first copy
+    own = sens.attrs.get(f"dims_{measure}", "sample").split(", ")
+    s, c = sens["S"].sel(sel), sens["S_conf"].sel(sel)
+    repeated = {d: 0 for d in s.dims if d not in own}
+    return float(s.isel(repeated)), float(c.isel(repeated))
 
 
 def compare(directory) -> list[dict]:
     """The rows of the comparison (see the module docstring) for the twins found."""
     d = Path(directory)
     rows = []
-    opened = {t: xr.open_dataset(d / f).load() for t, f in FILES.items() if (d / f).exists()}
+    opened = {t: xr.load_dataset(d / f) for t, f in FILES.items() if (d / f).exists()}
     if not opened:
         raise ValueError(f"none of {sorted(FILES.values())} is in {d}")
     for fig, twin, measure, rpm, term, paper in PAPER:
@@ -96,7 +102,7 @@ def compare(directory) -> list[dict]:
 def fig12_table(results_nc) -> list[dict]:
     """The heap angles of the grid at the Fig. 12 conditions (CoR 0.5, CED 2e4) against
     mu_r, at mu_s 1.0, 0.2 and 0.15: both angle definitions beside the paper's values."""
-    ds = xr.open_dataset(results_nc).load()
+    ds = xr.load_dataset(results_nc)
     ok = ds["status"].astype(str) == "ok"
     rows = []
     for mu_s in (1.0, 0.2, 0.15):
@@ -113,20 +119,50 @@ def fig12_table(results_nc) -> list[dict]:
     return rows
 
 
+BEVERLOO_COLUMNS = ["restitution", "mu_s", "mu_r", "ced", "status", "beverloo_n_flowing",
+                    "beverloo_C", "beverloo_Dmin_mm", "beverloo_c", "beverloo_k",
+                    "beverloo_c_flowing", "beverloo_k_flowing"]
+
+
+def _beverloo_samples(path) -> xr.Dataset:
+    """The per-sample Beverloo fits of a flow study: its results.nc, or the CSV that
+    ``write_beverloo_csv`` made of it (``flow-beverloo-tiny.csv`` here)."""
+    path = Path(path)
+    if path.suffix == ".csv":
+        import pandas as pd
+
+        return xr.Dataset.from_dataframe(pd.read_csv(path, keep_default_na=False,
+                                                     na_values=["nan"]))
+    ds = xr.load_dataset(path)
+    return ds[[c for c in BEVERLOO_COLUMNS if c in ds.data_vars]].reset_coords(
+        [c for c in BEVERLOO_COLUMNS if c in ds.coords])
+
+
+def write_beverloo_csv(results_nc, out) -> Path:
+    """The per-sample Beverloo fits of a flow study's results.nc as a small CSV."""
+    ds = _beverloo_samples(results_nc)
+    ds[BEVERLOO_COLUMNS].to_dataframe().to_csv(out, index=False, float_format="%.6g", na_rep="nan")
+    return Path(out)
+
+
 def beverloo_table(results_nc) -> list[dict]:
     """Beverloo's c over the flow study's samples with a fit, with the flowing density and
     with the bulk density: the range, the 5-95 % range and the median, beside the paper's
-    range."""
-    ds = xr.open_dataset(results_nc).load()
+    range; once over every fit, once over the fits through the most flowing orifices any
+    sample had (``n_flowing``)."""
+    ds = _beverloo_samples(results_nc)
     ok = (ds["status"].astype(str) == "ok").values
+    n_flowing = ds["beverloo_n_flowing"].values
+    most = int(np.nanmax(n_flowing))
     rows = []
-    for key, (lo, hi) in BEVERLOO_RANGE.items():
-        v = ds[key].values[ok] if key in ds else np.array([])
-        v = v[np.isfinite(v)]
-        q = np.quantile(v, [0.0, 0.05, 0.5, 0.95, 1.0]) if len(v) else [math.nan] * 5
-        rows.append(dict(measure=key, paper_low=lo, paper_high=hi, n=int(len(v)),
-                         min=float(q[0]), p05=float(q[1]), median=float(q[2]),
-                         p95=float(q[3]), max=float(q[4])))
+    for least in (0, most):
+        for key, (lo, hi) in BEVERLOO_RANGE.items():
+            v = ds[key].values[ok & (n_flowing >= least)]
+            v = v[np.isfinite(v)]
+            q = np.quantile(v, [0.0, 0.05, 0.5, 0.95, 1.0]) if len(v) else [math.nan] * 5
+            rows.append(dict(measure=key, n_flowing=least, paper_low=lo, paper_high=hi,
+                             n=int(len(v)), min=float(q[0]), p05=float(q[1]),
+                             median=float(q[2]), p95=float(q[3]), max=float(q[4])))
     return rows
 
 
@@ -154,10 +190,12 @@ def fig12_markdown(rows) -> str:
 
 
 def beverloo_markdown(rows) -> str:
-    out = ["| Beverloo c | paper's range | samples | demwarp range | 5-95 % | median |",
-           "|---|---|---|---|---|---|"]
+    out = ["| Beverloo c | fits through | paper's range | samples | demwarp range | 5-95 % "
+           "| median |", "|---|---|---|---|---|---|---|"]
     for r in rows:
-        out.append(f"| {r['measure']} | {r['paper_low']:.2f}-{r['paper_high']:.2f} | {r['n']} "
+        through = "any" if r["n_flowing"] == 0 else f"{r['n_flowing']} orifices"
+        out.append(f"| {r['measure']} | {through} | {r['paper_low']:.2f}-{r['paper_high']:.2f} "
+                   f"| {r['n']} "
                    f"| {r['min']:.2f}-{r['max']:.2f} | {r['p05']:.2f}-{r['p95']:.2f} "
                    f"| {r['median']:.2f} |")
     return "\n".join(out)
@@ -169,12 +207,19 @@ def main(argv=None) -> int:
     p.add_argument("--heap-results", default=None, metavar="RESULTS.nc",
                    help="also the Fig. 12 angles from the heap study's results.nc")
     p.add_argument("--flow-results", default=None, metavar="RESULTS.nc",
-                   help="also Beverloo's c over the flow study's results.nc")
+                   help="also Beverloo's c over the flow study's results.nc (or the CSV "
+                        "of --write-beverloo)")
+    p.add_argument("--write-beverloo", default=None, metavar="CSV",
+                   help="write the per-sample Beverloo fits of --flow-results to CSV")
     a = p.parse_args(argv)
     try:
         rows = compare(a.dir)
         fig12 = fig12_table(a.heap_results) if a.heap_results else None
         bev = beverloo_table(a.flow_results) if a.flow_results else None
+        if a.write_beverloo and not a.flow_results:
+            raise ValueError("--write-beverloo needs --flow-results")
+        if a.write_beverloo:
+            write_beverloo_csv(a.flow_results, a.write_beverloo)
     except (ValueError, OSError, KeyError) as e:
         print(f"compare.py: {e}", file=sys.stderr)
         return 2
