@@ -134,8 +134,10 @@ def response_curves(ds: xr.Dataset, measure: str, path: Path) -> Path:
                     if o != name:
                         lv = np.unique(ds[o].values)
                         mask &= ds[o].values == lv[len(lv) // 2]
-                mean = np.array([np.nanmean(v[mask & (x == lv)]) if np.any(mask & (x == lv))
-                                 else np.nan for lv in levels])
+                # NaN where no sample at this level has a value (e.g. no Beverloo fit)
+                mean = np.array([np.nanmean(v[mask & (x == lv)])
+                                 if np.isfinite(v[mask & (x == lv)]).any() else np.nan
+                                 for lv in levels])
                 ax.plot(levels, mean, "o-", ms=3, label=lab)
             else:
                 ax.scatter(x, v, s=4, alpha=0.5, label=lab)
