@@ -57,7 +57,7 @@ PAPER = [
 # (0.15 and 0.2): its values are set against both
 FIG12 = {(1.0, 0.01): 18.8, (1.0, 0.2): 35.9, (0.2, 0.01): 6.5, (0.2, 0.2): 18.8,
          (0.15, 0.01): 6.5, (0.15, 0.2): 18.8}
-# Beverloo's c over the grid (Section 5.6.7, as read from the text): with the flowing
+# Beverloo's c over the grid (Section 5.6.5, as read from the text): with the flowing
 # density 0.54-0.68, with the bulk density 0.35-0.65
 BEVERLOO_RANGE = {"beverloo_c_flowing": (0.54, 0.68), "beverloo_c": (0.35, 0.65)}
 FILES = {"heap": "heap-sensitivity.nc", "drum": "drum-sensitivity.nc",
@@ -141,7 +141,8 @@ def _beverloo_samples(path) -> xr.Dataset:
 def write_beverloo_csv(results_nc, out) -> Path:
     """The per-sample Beverloo fits of a flow study's results.nc as a small CSV."""
     ds = _beverloo_samples(results_nc)
-    ds[BEVERLOO_COLUMNS].to_dataframe().to_csv(out, index=False, float_format="%.6g", na_rep="nan")
+    ds[BEVERLOO_COLUMNS].to_dataframe().to_csv(out, index=False, float_format="%.6g",
+                                               na_rep="nan")
     return Path(out)
 
 
@@ -193,7 +194,7 @@ def beverloo_markdown(rows) -> str:
     out = ["| Beverloo c | fits through | paper's range | samples | demwarp range | 5-95 % "
            "| median |", "|---|---|---|---|---|---|---|"]
     for r in rows:
-        through = "any" if r["n_flowing"] == 0 else f"{r['n_flowing']} orifices"
+        through = "all fits" if r["n_flowing"] == 0 else f"{r['n_flowing']} orifices"
         out.append(f"| {r['measure']} | {through} | {r['paper_low']:.2f}-{r['paper_high']:.2f} "
                    f"| {r['n']} "
                    f"| {r['min']:.2f}-{r['max']:.2f} | {r['p05']:.2f}-{r['p95']:.2f} "
