@@ -20,6 +20,8 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import xarray as xr  # noqa: E402
 
+from .sensitivity import measure_dims  # noqa: E402
+
 
 def _inputs(ds: xr.Dataset) -> list[str]:
     return [c for c in ds.coords if c not in ds.dims and ds[c].dims == ("sample",)
@@ -66,8 +68,7 @@ def indices_against(sens: xr.Dataset, extra: str, path: Path) -> Path | None:
     speed: the reference's Fig. 8 and 9), one panel per measure that varies along it;
     None if no measure does or the condition has a single value."""
     values = np.asarray(sens[extra].values, dtype=float)
-    measures = [m for m in sens["measure"].values.tolist()
-                if extra in str(sens.attrs.get(f"dims_{m}", "")).split(", ")]
+    measures = [m for m in sens["measure"].values.tolist() if extra in measure_dims(sens, m)]
     if len(values) < 2 or not measures:
         return None
     terms = [t for t in sens["term"].values.tolist() if "/" not in t]
@@ -134,10 +135,9 @@ def response_curves(ds: xr.Dataset, measure: str, path: Path) -> Path:
                     if o != name:
                         lv = np.unique(ds[o].values)
                         mask &= ds[o].values == lv[len(lv) // 2]
+                at = [v[mask & (x == lv)] for lv in levels]
                 # NaN where no sample at this level has a value (e.g. no Beverloo fit)
-                mean = np.array([np.nanmean(v[mask & (x == lv)])
-                                 if np.isfinite(v[mask & (x == lv)]).any() else np.nan
-                                 for lv in levels])
+                mean = np.array([np.nanmean(a) if np.isfinite(a).any() else np.nan for a in at])
                 ax.plot(levels, mean, "o-", ms=3, label=lab)
             else:
                 ax.scatter(x, v, s=4, alpha=0.5, label=lab)

@@ -67,8 +67,8 @@ from typing import Any
 import numpy as np
 import xarray as xr
 
-__all__ = ["rs_hdmr", "analyze_dataset", "compare_designs", "format_comparison",
-           "MIN_SAMPLES", "DEFAULT_M"]
+__all__ = ["rs_hdmr", "analyze_dataset", "measure_dims", "compare_designs",
+           "format_comparison", "MIN_SAMPLES", "DEFAULT_M"]
 
 #: SALib's RS-HDMR refuses fewer samples than this.
 MIN_SAMPLES = 300
@@ -554,6 +554,12 @@ def analyze_dataset(
 # --------------------------------------------------------------------------------------
 # Grid versus space-filling design
 # --------------------------------------------------------------------------------------
+
+def measure_dims(sens: xr.Dataset, measure: str) -> list[str]:
+    """A measure's own dims in the results (``sample`` first), as :func:`analyze_dataset`
+    recorded them; the file's other extra dims only repeat its values."""
+    return str(sens.attrs.get(f"dims_{measure}", "sample")).split(", ")
+
 
 def compare_designs(ds_grid: xr.Dataset, ds_space: xr.Dataset, *, first_order_only: bool = True,
                     variable: str = "S", negligible: float = 0.02) -> xr.Dataset:

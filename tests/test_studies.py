@@ -290,7 +290,7 @@ def test_analyze_and_report(fake, tmp_path):
     text = report.read_text()
     assert "First-order sensitivity indices" in text and "angle_deg" in text
     assert (run / "figures" / "first_order_indices.png").stat().st_size > 1000
-    # the indices against the speed: only the measure along rpm is drawn
+    # the indices against the speed; none with a single speed
     assert "figures/indices_against_rpm.png" in text
     assert (run / "figures" / "indices_against_rpm.png").stat().st_size > 1000
     assert indices_against(sens.sel(rpm=[10.0]), "rpm", tmp_path / "one.png") is None

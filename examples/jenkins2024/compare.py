@@ -23,6 +23,8 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
+from studies.sensitivity import measure_dims
+
 # (figure, twin, measure, rpm or None, term, paper's first-order index); "about" values
 # of the text are taken as given (e.g. "about 0" as 0.0)
 PAPER = [
@@ -69,8 +71,8 @@ def _index(sens: xr.Dataset, measure: str, term: str, rpm):
     if rpm is not None:
         sel["rpm"] = rpm
     # a measure without one of the file's extra dims (Beverloo C has no orifice) is
-    # repeated along it (attribute dims_<measure>): take its first copy
-    own = sens.attrs.get(f"dims_{measure}", "sample").split(", ")
+    # repeated along it: take its first copy
+    own = measure_dims(sens, measure)
     s, c = sens["S"].sel(sel), sens["S_conf"].sel(sel)
     repeated = {d: 0 for d in s.dims if d not in own}
     return float(s.isel(repeated)), float(c.isel(repeated))
