@@ -16,7 +16,11 @@
 #   bench-new-TWIN-N | bench-old-TWIN-N (benchmarks/study.py at tiny, N samples, this
 #   tree or 854f8e6); engine-new (benchmarks/engine.py); study-TWIN-BATCH[-PRESET[-N]]
 #   (demwarp study run jenkins2024 at PRESET, default tiny, its first N samples if given,
-#   resumable).  Tasks joined by commas ("A,B") run at the same time on the one card.
+#   resumable); profile-TWIN-N (benchmarks/profile_twin.py at tiny, N samples);
+#   hidden-CASE (benchmarks/hidden_mechanisms.py with the heap at small and the drum at
+#   tiny-long, --suggest, resumable from its cache); mcc-SERIES-PRESET (demwarp diagnose
+#   of examples/mcc, mu_r and CED free, 45 rpm held out, resumable).  Tasks joined by
+#   commas ("A,B") run at the same time on the one card.
 #   Each group runs in what is left of the budget [s].  Everything is written under
 #   /root/runs and packed into $OUT/runs.tgz after each group (so a call cut short still
 #   brings back what finished); put it in .gpuout/ to carry it into the next machine,
@@ -59,6 +63,16 @@ task() {  # task T LEFT: one task, its log in /root/runs/logs/T.log
         timeout $LEFT python3 benchmarks/study.py --device cuda --preset tiny --samples $N \
         --twins $TW --json) > $L 2>&1 ;;
     engine-new) timeout $LEFT python3 benchmarks/engine.py --device cuda --json > $L 2>&1 ;;
+    profile-*) IFS=- read -r _ TW N <<< "$T"
+      timeout $LEFT python3 benchmarks/profile_twin.py --device cuda --preset tiny \
+        --samples $N --twins $TW > $L 2>&1 ;;
+    hidden-*) timeout $LEFT python3 benchmarks/hidden_mechanisms.py --case ${T#hidden-} \
+        --device cuda --preset heap=small,drum=tiny-long --suggest \
+        --out /root/runs/hidden-small > $L 2>&1 ;;
+    mcc-*) IFS=- read -r _ S P <<< "$T"
+      timeout $LEFT python3 -m studies.cli diagnose examples/mcc/mcc_drum.toml --twin drum \
+        --series $S --preset $P --free mu_r ced --holdout rpm=45 --device cuda \
+        --out /root/runs/mcc-$S-$P > $L 2>&1 ;;
     study-*) IFS=- read -r _ TW B P N <<< "$T"; P=${P:-tiny}
       timeout $LEFT python3 -m studies.cli study run jenkins2024 --twin $TW --preset $P \
         --device cuda --batch-size $B ${N:+--limit $N} --out /root/runs/$TW-$P \
