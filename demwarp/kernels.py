@@ -446,8 +446,39 @@ def _build(S):
             new_bond[a * slot_stride + base] = bond
         new_count[i] = cnt
 
+    # ------------------------------------------------------------------ read-outs
+    @wp.kernel
+    def world_kinetic_energy(start: wp.array(dtype=int), v: wp.array(dtype=V),
+                             w: wp.array(dtype=V), mass: wp.array(dtype=wp.float64),
+                             inertia: wp.array(dtype=wp.float64),
+                             active: wp.array(dtype=int),
+                             energy: wp.array(dtype=wp.float64),
+                             count: wp.array(dtype=int)):
+        """Per world (one thread each, its particles in index order, so the sum does
+        not depend on thread order): the kinetic energy of its active spheres in
+        float64, 1/2 m v.v + 1/2 I w.w, and how many are active."""
+        k = wp.tid()
+        e = wp.float64(0.0)
+        n = int(0)
+        for i in range(start[k], start[k + 1]):
+            if active[i] != 0:
+                vi = v[i]
+                wi = w[i]
+                vx = wp.float64(vi[0])
+                vy = wp.float64(vi[1])
+                vz = wp.float64(vi[2])
+                wx = wp.float64(wi[0])
+                wy = wp.float64(wi[1])
+                wz = wp.float64(wi[2])
+                e += (wp.float64(0.5) * mass[i] * (vx * vx + vy * vy + vz * vz)
+                      + wp.float64(0.5) * inertia[i] * (wx * wx + wy * wy + wz * wz))
+                n += 1
+        energy[k] = e
+        count[k] = n
+
     return SimpleNamespace(
         scalar=S, vec=V, quat=Q, Wall=Wall, wall_origin=wall_origin,
+        world_kinetic_energy=world_kinetic_energy,
         clump_begin=clump_begin, clump_end=clump_end,
         wall_closest_point=wall_closest_point, integrate_begin=integrate_begin,
         integrate_end=integrate_end, pack_positions=pack_positions,

@@ -764,11 +764,32 @@ class Simulation:
             e = 0.5 * m.body_mass * (v**2).sum(1) + 0.5 * (momentum**2 / m.body_inertia).sum(1)
             e = np.where(self.state.body_active.numpy() != 0, e, 0.0)
             return np.bincount(m.body_world, e, minlength=m.n_worlds)
-        v = self.state.v.numpy().astype(float)
-        w = self.state.w.numpy().astype(float)
-        e = 0.5 * m.mass * (v**2).sum(1) + 0.5 * 0.4 * m.mass * m.radius**2 * (w**2).sum(1)
-        e = np.where(self.active(), e, 0.0)
-        return np.array([e[m.world_slice(k)].sum() for k in range(m.n_worlds)])
+        return self._sphere_energies()[0]
+
+    def kinetic_energy_per_particle(self) -> np.ndarray:
+        """Kinetic energy per active particle (sphere or clump) of each world [J]; 0 for a
+        world with none left."""
+        if self.model.clumped:
+            return self.kinetic_energy() / np.maximum(self.particle_counts(), 1)
+        energy, count = self._sphere_energies()
+        return energy / np.maximum(count, 1)
+
+    def _sphere_energies(self):
+        """Each world's kinetic energy [J] and active sphere count, summed on the device
+        (one thread per world, in particle order): only n_worlds numbers come back."""
+        m, st = self.model, self.state
+        if not hasattr(self, "_energy_args"):
+            dev = self.device
+            self._energy_args = (
+                wp.array(m.world_start, dtype=int, device=dev), st.v, st.w,
+                wp.array(m.mass, dtype=wp.float64, device=dev),
+                wp.array(0.4 * m.mass * m.radius**2, dtype=wp.float64, device=dev),
+                st.active, wp.zeros(m.n_worlds, dtype=wp.float64, device=dev),
+                wp.zeros(m.n_worlds, dtype=int, device=dev))
+        a = self._energy_args
+        wp.launch(self.kern.world_kinetic_energy, m.n_worlds, inputs=list(a),
+                  device=self.device)
+        return a[6].numpy().astype(float), a[7].numpy().astype(np.int64)
 
     def removed(self, world: int) -> tuple[np.ndarray, np.ndarray]:
         """Times [s] and masses [kg] of the particles the sink removed from ``world``,

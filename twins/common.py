@@ -537,7 +537,7 @@ def box_fill(n: int, diameters: np.ndarray, lo, hi, rng: np.random.Generator, *,
 
 def kinetic_energy_per_particle(sim) -> np.ndarray:
     """Kinetic energy per active particle of each world [J] (0 for an emptied world)."""
-    return sim.kinetic_energy() / np.maximum(sim.particle_counts(), 1)
+    return sim.kinetic_energy_per_particle()
 
 
 @dataclass
