@@ -52,8 +52,10 @@ import argparse
 import math
 import time
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
+import warp as wp
 
 from demwarp.materials import finite_number, reference_medium_distribution
 from demwarp.model import ModelBuilder, Wall
@@ -170,18 +172,52 @@ def _in_tube(x: np.ndarray, r: np.ndarray, edge) -> np.ndarray:
     return (x[:, 2] + r > edge) & (np.hypot(x[:, 0], x[:, 1]) < TUBE_RADIUS + r)
 
 
-def _heap_tops(model, x: np.ndarray, active: np.ndarray, v: np.ndarray, edges: np.ndarray,
-               rising: float) -> np.ndarray:
+@wp.kernel
+def _heap_tops_kernel(x: wp.array(dtype=Any), v: wp.array(dtype=Any),
+                      radius: wp.array(dtype=wp.float64), active: wp.array(dtype=int),
+                      world_start: wp.array(dtype=int), edges: wp.array(dtype=wp.float64),
+                      rising: wp.float64, top: wp.array(dtype=wp.float64)):
+    # one thread per world, over its own particles in order, in float64 (no atomics)
+    w = wp.tid()
+    edge = edges[w]
+    t = wp.float64(0.0)
+    for p in range(world_start[w], world_start[w + 1]):
+        if active[p] == 0:
+            continue
+        px = wp.float64(x[p][0])
+        py = wp.float64(x[p][1])
+        up = wp.float64(x[p][2]) + radius[p]
+        rho = wp.sqrt(px * px + py * py)
+        held = up > edge and rho < wp.float64(TUBE_RADIUS) + radius[p] and \
+            wp.float64(v[p][2]) > rising
+        if not held and rho - radius[p] < wp.float64(SUPPORT_RADIUS) and up > t:
+            t = up
+    top[w] = t
+
+
+class HeapTops:
     """Per world: the top of the heap on the support (z + r of its highest active
     sphere over the support; 0 if none), leaving out what the tube carries up (spheres in
     the tube or at its rim, :func:`_in_tube` below ``edges[w]``, rising faster than
-    ``rising`` m/s: powder stuck to its wall, or a plug)."""
-    r = model.radius
-    held = _in_tube(x, r, edges[model.world]) & (v[:, 2] > rising)
-    over = (active & ~held & (np.hypot(x[:, 0], x[:, 1]) - r < SUPPORT_RADIUS)
-            & (x[:, 2] + r > 0))
-    top = np.maximum.reduceat(np.where(over, x[:, 2] + r, 0.0), model.world_start[:-1])
-    return np.maximum(top, 0.0)
+    ``rising`` m/s: powder stuck to its wall, or a plug).  Found on the simulation's
+    device for all worlds at once; only the tops come back."""
+
+    def __init__(self, sim, rising: float):
+        m, dev = sim.model, sim.device
+        self.sim = sim
+        self.rising = wp.float64(rising)
+        self.radius = wp.array(m.radius, dtype=wp.float64, device=dev)
+        self.start = wp.array(m.world_start, dtype=int, device=dev)
+        self.edges = wp.zeros(m.n_worlds, dtype=wp.float64, device=dev)
+        self.top = wp.zeros(m.n_worlds, dtype=wp.float64, device=dev)
+
+    def __call__(self, edges: np.ndarray) -> np.ndarray:
+        st = self.sim.state
+        self.edges.assign(np.asarray(edges, dtype=np.float64))
+        wp.launch(_heap_tops_kernel, len(self.edges), device=self.sim.device,
+                  inputs=[st.x, st.v, self.radius, st.active, self.start, self.edges,
+                          self.rising, self.top])
+        return self.top.numpy().astype(float)
 
 
 def run_heap_batch(parameter_sets, preset="tiny", seeds=0, *, device=None,
@@ -244,21 +280,25 @@ def run_heap_batch(parameter_sets, preset="tiny", seeds=0, *, device=None,
     lift_max = int(round(preset.time_limit / sim.dt))
     lift_step = np.zeros(nw, dtype=np.int64)
     cell = preset.sizes.mean()
+    heap_tops = HeapTops(sim, rising=0.5 * v)
     while np.any(phase < DONE):
         sim.step(chunk)
         step = sim.steps
-        x_all = sim.positions()
-        v_all = sim.velocities() if np.any(phase == LIFT) else None
-        act_all = sim.active()
         ke = common.kinetic_energy_per_particle(sim)
         lifting = np.flatnonzero(phase == LIFT)
         if lifting.size:  # the heaps' tops, for all lifting worlds at once
             edges = np.full(nw, np.inf)
             edges[lifting] = [sim.wall_origin(w, TUBE)[2] for w in lifting]
-            tops = _heap_tops(model, x_all, act_all, v_all, edges, 0.5 * v)
+            tops = heap_tops(edges)
+        # every particle's position, read only when a world's fill or settling ends
+        ending = (phase == FILL) & ((ke < thr) & (step >= fill_min) | (step >= fill_max)) \
+            | (phase == SETTLE) & (ke < thr)
+        if ending.any():
+            x_all, act_all = sim.positions(), sim.active()
         for w in range(nw):
-            sl = model.world_slice(w)
-            act = act_all[sl]
+            if ending[w]:
+                sl = model.world_slice(w)
+                act = act_all[sl]
             if phase[w] == FILL:
                 rest = bool(ke[w] < thr) and step >= fill_min
                 if rest or step >= fill_max:
