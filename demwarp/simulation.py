@@ -791,17 +791,29 @@ class Simulation:
                   device=self.device)
         return a[6].numpy().astype(float), a[7].numpy().astype(np.int64)
 
-    def removed(self, world: int) -> tuple[np.ndarray, np.ndarray]:
+    def removed(self, world: int | None = None):
         """Times [s] and masses [kg] of the particles the sink removed from ``world``,
-        in the order of removal."""
-        sl = self.model.world_slice(world)
-        step = self.state.removed_step.numpy()[sl]
-        gone = np.flatnonzero(step >= 0)
-        order = gone[np.argsort(step[gone], kind="stable")]
-        return step[order] * self.dt, self.model.mass[sl][order]
+        in the order of removal (``world=None``: a list of them for every world, from
+        one read of the device)."""
+        m = self.model
+        step_all = self.state.removed_step.numpy()
+        out = []
+        for w in range(m.n_worlds) if world is None else [world]:
+            sl = m.world_slice(w)
+            step = step_all[sl]
+            gone = np.flatnonzero(step >= 0)
+            order = gone[np.argsort(step[gone], kind="stable")]
+            out.append((step[order] * self.dt, m.mass[sl][order]))
+        return out if world is None else out[0]
 
-    def removed_mass(self, world: int) -> float:
-        return float(self.removed(world)[1].sum())
+    def removed_mass(self, world: int | None = None):
+        """Mass [kg] the sink removed from ``world`` (None: of each world, one read)."""
+        gone = self.state.removed_step.numpy() >= 0
+        if world is None:
+            return np.bincount(self.model.world, np.where(gone, self.model.mass, 0.0),
+                               minlength=self.model.n_worlds)
+        sl = self.model.world_slice(world)
+        return float(self.model.mass[sl][gone[sl]].sum())
 
     def contact_counts(self, world: int | None = None) -> np.ndarray:
         """Number of particle-particle contacts (overlap > 0) of each particle."""

@@ -440,12 +440,9 @@ def _world_arrays(sim):
 
 
 def _energy_per_mass(sim) -> np.ndarray:
-    ke = sim.kinetic_energy()
-    act = sim.active()
-    m = sim.model.mass
-    mass = np.array([m[sim.model.world_slice(w)][act[sim.model.world_slice(w)]].sum()
-                     for w in range(sim.model.n_worlds)])
-    return ke / np.maximum(mass, 1e-300)
+    m = sim.model
+    mass = np.bincount(m.world, np.where(sim.active(), m.mass, 0.0), minlength=m.n_worlds)
+    return sim.kinetic_energy() / np.maximum(mass, 1e-300)
 
 
 def _pour_and_cut(sets, seeds, preset: DrumPreset, device):
@@ -703,7 +700,7 @@ def run_drum_batch(parameter_sets, rpm=DEFAULT_RPM, preset="tiny", seeds=0, *, d
     t_rec = sim.time - t_spin
     if progress is not None:
         progress(f"record done at t = {sim.time:.3f} s")
-    lost = [int((~sim.active(w)).sum()) for w in range(sim.model.n_worlds)]
+    lost = np.bincount(sim.model.world[~sim.active()], minlength=sim.model.n_worlds).tolist()
     wall_s = time.perf_counter() - t_wall
 
     records = []

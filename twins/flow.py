@@ -326,14 +326,15 @@ def run_flow_batch(parameter_sets, preset="tiny", seeds=0, *, orifices=None, dev
                         sim.set_wall(k, world=w, velocity=slide_v)
                 else:
                     sim.set_wall(PLATE, world=w, inner_radius=0.5 * orif[w % no] * 1e-3)
-        if n % max(1, int(preset.sample_hz / 4)) == 0:
+        if progress is not None and n % max(1, int(preset.sample_hz / 4)) == 0:
             say(f"t = {sim.time:.3f} s: {int((phase == FILL).sum())} filling, "
                 f"{int((phase == RECORD).sum())} recording, {int((phase == DONE).sum())} done; "
-                f"discharged {sum(sim.removed_mass(w) for w in range(nw)) * 1e3:.1f} g")
+                f"discharged {sim.removed_mass().sum() * 1e3:.1f} g")
     wall_s = time.perf_counter() - t0
     steps = np.array(steps)
     heights = np.array(heights)  # (samples, worlds)
 
+    removed = sim.removed()   # every world's, in one read
     d_mean = preset.sizes.volume_weighted_mean()
     base = PRESETS["paper"]
     out = []
@@ -346,7 +347,7 @@ def run_flow_batch(parameter_sets, preset="tiny", seeds=0, *, orifices=None, dev
             sel_w = (steps >= open_step[w]) & (steps <= end_step[w])
             t_grid = (steps[sel_w] - open_step[w]) * sim.dt
             h_w = heights[sel_w, w]
-            tr, mr = sim.removed(w)
+            tr, mr = removed[w]
             m = _cumulative(tr - open_step[w] * sim.dt, mr, t_grid)
             curves.append(m)
             times.append(t_grid)
