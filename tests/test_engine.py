@@ -219,15 +219,43 @@ def test_history_zeroed_when_contact_opens():
 def test_sink_removes_and_records_mass():
     b = ModelBuilder()
     plate = Wall.disc([0, 0, 0], [0, 0, 1], radius=0.01, hole=0.004)
-    b.add_world([[0, 0, 0.002], [0.007, 0, 0.002]], [R, R], material=MAT, law=ContactLaw(),
-                walls=[plate], box=([-0.02, -0.02, -0.01], [0.02, 0.02, 0.02]))
+    for x in ([[0, 0, 0.002], [0.007, 0, 0.002]], [[0.007, 0, 0.002], [0, 0, 0.002]]):
+        b.add_world(x, [R, R], material=MAT, law=ContactLaw(), walls=[plate],
+                    box=([-0.02, -0.02, -0.01], [0.02, 0.02, 0.02]))
     sim = Simulation(b.finalize(), dt=2e-6)
     sim.run(0.1)
     t, m = sim.removed(0)
     assert len(t) == 1  # the one above the hole fell through, the other rests on the plate
     assert sim.active(0).tolist() == [False, True]
+    assert sim.active(1).tolist() == [True, False]
     assert m[0] == pytest.approx(MAT.density * 4 / 3 * math.pi * R**3)
     assert t[0] == pytest.approx(math.sqrt(2 * 0.012 / 9.81), rel=0.01)
+    # every world's in one read: the same
+    every = sim.removed()
+    assert len(every) == 2 and every[0][0].tolist() == t.tolist()
+    assert every[1][1].tolist() == m.tolist()
+    assert sim.removed_mass().tolist() == [m[0], m[0]] == [sim.removed_mass(0)] * 2
+
+
+def test_kinetic_energy_per_world_on_the_device():
+    """Each world's kinetic energy (1/2 m v.v + 1/2 I w.w of its active spheres, summed
+    on the device) against the same sum on the host, and per active particle."""
+    b = ModelBuilder(gravity=(0, 0, 0))
+    rng = np.random.default_rng(3)
+    for n in (3, 1, 4):
+        b.add_world(0.004 * np.arange(n)[:, None] * [1, 0, 0], [R] * n, material=MAT,
+                    law=ContactLaw(), box=BOX, velocities=rng.normal(0, 0.1, (n, 3)),
+                    spins=rng.normal(0, 10, (n, 3)))
+    sim = Simulation(b.finalize(), dt=2e-6)
+    sim.step(5)
+    sim.retire_worlds([1])
+    m, v, w = sim.model.mass, sim.velocities(), sim.spins()
+    e = 0.5 * m * (v**2).sum(1) + 0.5 * 0.4 * m * R**2 * (w**2).sum(1)
+    e = np.where(sim.active(), e, 0.0)
+    host = np.array([e[sim.model.world_slice(k)].sum() for k in range(3)])
+    assert sim.kinetic_energy() == pytest.approx(host, rel=1e-12)
+    assert sim.kinetic_energy()[1] == 0.0
+    assert sim.kinetic_energy_per_particle() == pytest.approx(host / [3, 1, 4], rel=1e-12)
 
 
 def test_translating_wall_lifts_and_stops():
