@@ -18,7 +18,6 @@ apart and left out of both), which gives:
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 import time
@@ -26,7 +25,7 @@ import time
 import numpy as np
 
 from demwarp import simulation
-from study import run_twin  # benchmarks/study.py, beside this file
+from study import build_parser, load_kernels, run_twin  # benchmarks/study.py, beside this file
 
 CALLS: list = []   # (steps, seconds, active particles, particles in the simulation)
 
@@ -68,19 +67,8 @@ def profile(twin: str, preset: str, n: int, device: str) -> dict:
 
 
 def main(argv=None):
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--device", default="cpu")
-    p.add_argument("--preset", default="tiny")
-    p.add_argument("--samples", type=int, default=8)
-    p.add_argument("--twins", default="heap,flow,drum")
-    p.add_argument("--json", action="store_true")
-    a = p.parse_args(argv)
-    import warp as wp
-
-    from demwarp import contact, kernels
-
-    kernels.contact_kernel("float32", contact.base_model())
-    wp.force_load(device=a.device)
+    a = build_parser(__doc__.splitlines()[0]).parse_args(argv)
+    load_kernels(a.device)
     simulation.Simulation.step = _timed_step(simulation.Simulation.step)
     for twin in a.twins.split(","):
         r = profile(twin, a.preset, a.samples, a.device)

@@ -60,24 +60,33 @@ def _preset_dt(twin, preset):
     return TWINS[twin].get_preset(preset).dt
 
 
-def main(argv=None):
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def build_parser(description: str) -> argparse.ArgumentParser:
+    """The options of this benchmark and of profile_twin.py (the same batches)."""
+    p = argparse.ArgumentParser(description=description)
     p.add_argument("--device", default="cpu")
     p.add_argument("--preset", default="tiny")
     p.add_argument("--samples", type=int, default=8)
     p.add_argument("--twins", default="heap,flow,drum")
     p.add_argument("--json", action="store_true")
-    a = p.parse_args(argv)
+    return p
+
+
+def load_kernels(device: str) -> float:
+    """Compile (or load) the base model's force kernel (built per choice of sub-models)
+    and every other kernel, so that no timing includes it; returns the seconds taken."""
     import warp as wp
 
     from demwarp import contact, kernels
 
     t0 = time.perf_counter()
-    # the base model's force kernel (built per choice of sub-models), then every kernel
-    # compiled first: the timings exclude it
     kernels.contact_kernel("float32", contact.base_model())
-    wp.force_load(device=a.device)
-    print(f"kernels loaded (compiled or from the cache) in {time.perf_counter() - t0:.1f} s")
+    wp.force_load(device=device)
+    return time.perf_counter() - t0
+
+
+def main(argv=None):
+    a = build_parser(__doc__.splitlines()[0]).parse_args(argv)
+    print(f"kernels loaded (compiled or from the cache) in {load_kernels(a.device):.1f} s")
     rows = []
     for twin in a.twins.split(","):
         rows.append(run_twin(twin, a.preset, a.samples, a.device))
