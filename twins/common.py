@@ -535,11 +535,6 @@ def box_fill(n: int, diameters: np.ndarray, lo, hi, rng: np.random.Generator, *,
     return pts
 
 
-def kinetic_energy_per_particle(sim) -> np.ndarray:
-    """Kinetic energy per active particle of each world [J] (0 for an emptied world)."""
-    return sim.kinetic_energy_per_particle()
-
-
 @dataclass
 class RestResult:
     """Outcome of :func:`settle_until_rest` for each world: ``at_rest`` (bool) and
@@ -575,10 +570,10 @@ def settle_until_rest(sim, threshold: float, time_limit: float, *, check_s: floa
     chunk = max(1, int(round(check_s / sim.dt)))
     t_start = sim.time
     t_end = t_start + time_limit
-    energy = kinetic_energy_per_particle(sim)
+    energy = sim.kinetic_energy_per_particle()
     while True:
         if sim.time - t_start >= min_time - 1e-12:
-            energy = kinetic_energy_per_particle(sim)
+            energy = sim.kinetic_energy_per_particle()
             new = (~at_rest) & (energy < threshold)
             at_rest |= new
             times[new] = sim.time

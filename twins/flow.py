@@ -310,7 +310,7 @@ def run_flow_batch(parameter_sets, preset="tiny", seeds=0, *, orifices=None, dev
                 end_step[w] = step
         sim.retire_worlds(np.flatnonzero((phase == DONE) & (end_step == step)))
         if n % k_check == 0 and np.any(phase == FILL):
-            ke = common.kinetic_energy_per_particle(sim)
+            ke = sim.kinetic_energy_per_particle()
             for w in np.flatnonzero(phase == FILL):
                 rest = bool(ke[w] < thr) and step >= fill_min
                 if not (rest or step >= fill_max):

@@ -284,7 +284,7 @@ def run_heap_batch(parameter_sets, preset="tiny", seeds=0, *, device=None,
     while np.any(phase < DONE):
         sim.step(chunk)
         step = sim.steps
-        ke = common.kinetic_energy_per_particle(sim)
+        ke = sim.kinetic_energy_per_particle()
         lifting = np.flatnonzero(phase == LIFT)
         if lifting.size:  # the heaps' tops, for all lifting worlds at once
             edges = np.full(nw, np.inf)
