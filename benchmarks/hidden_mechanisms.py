@@ -5,7 +5,8 @@
 
 "Measured" data come from the twins themselves with one hidden extension switched on
 (GranuHeap at the ``micro`` preset, lift speeds 40 and 80 mm/s, and GranuDrum at
-``tiny-long``, 10, 25 and 40 rpm; mean of 3 seeds plus the noise of
+``tiny-long``, 10, 25 and 40 rpm, every drum measure: dynamic angle, cohesive index, bed
+angle and wall coverage; mean of 3 seeds plus the noise of
 ``studies.discrepancy.NOISE``); the workflow then calibrates the base model (mu_r free),
 ranks the eight candidates and refits, holding out lift 80 mm/s and 40 rpm.  The test
 suite runs the heap-only version on the CPU (tests/test_discrepancy.py); heap data alone

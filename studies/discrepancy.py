@@ -1661,9 +1661,14 @@ def write_report(measured: Measured, result: dict, out) -> list[Path]:
 
 # ------------------------------------------------------------------------ synthetic data
 HEAP_MEASURES = ("angle_of_repose_deg", "heap_height_mm", "heap_mass_g")
-NOISE = {"angle_of_repose_deg": 0.5, "heap_height_mm": 0.3, "heap_mass_g": 0.05,
-         "bulk_density_kg_m3": 4.0, "dynamic_angle_deg": 0.5, "cohesive_index": 0.5}
-"""Stated size (one standard deviation) of the noise added to each measure."""
+NOISE = {"angle_of_repose_deg": 0.5, "angle_of_repose_flank_deg": 0.5,
+         "angle_of_repose_line_deg": 0.5, "heap_height_mm": 0.3, "pile_height_mm": 0.3,
+         "collision_height_mm": 0.3, "heap_mass_g": 0.05, "tube_retained_mass_g": 0.05,
+         "discharge_mass_g": 0.05, "mass_flow_g_s": 0.05, "discharge_time_s": 0.05,
+         "bulk_density_kg_m3": 4.0, "dynamic_angle_deg": 0.5, "bed_angle_deg": 0.5,
+         "cohesive_index": 0.5, "wall_coverage": 0.01}
+"""Stated size (one standard deviation) of the noise added to each measure, one entry for
+every measure of every twin (tests/test_discrepancy.py checks that)."""
 
 
 def instrument_template(instrument: str, condition_values, measures=None) -> Measured:

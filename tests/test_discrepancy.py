@@ -379,6 +379,16 @@ def test_unmeasurable_observation_is_refused():
         discrepancy.calibrate(m, fwd, ["mu_r"], n_rep=2)
 
 
+def test_every_measure_has_a_stated_noise():
+    """synthetic_measured adds NOISE to every measure a template names, so each measure
+    of each twin needs an entry (the drum's bed_angle_deg once lacked one)."""
+    from studies.measured import MEASURES
+    missing = [(t, m) for t, table in MEASURES.items() for m in table
+               if m not in discrepancy.NOISE]
+    assert missing == []
+    assert all(v > 0 for v in discrepancy.NOISE.values())
+
+
 def test_holdout_parsing():
     m = drum_template()
     assert discrepancy.default_holdout(m).sum() == 2  # the highest rpm, both measures
