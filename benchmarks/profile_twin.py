@@ -1,6 +1,6 @@
 """Where a twin's batch spends its wall time: stepping on the device or the host between.
 
-    python benchmarks/profile_twin.py [--device cuda] [--preset tiny] [--samples 256] [--twins heap,flow,drum] [--json]
+    python benchmarks/profile_twin.py [--device cuda] [--preset tiny] [--samples 256] [--twins heap,flow,drum] [--json] [--functions 25]
 
 Issue 18 asks why the twins' batches run at a fraction of the engine's particle-step
 rate.  This runs one batch of each twin (the jenkins2024 samples of benchmarks/study.py,
@@ -8,7 +8,7 @@ kernels compiled first) with :meth:`demwarp.simulation.Simulation.step` timed: e
 ends with a device synchronisation, so its time is the device's stepping (plus launch
 overhead), and the rest of the wall time is the twin's host work (read-outs, measuring,
 bookkeeping).  Before each call it also reads the number of active particles (timed
-apart and left out of both), which gives:
+apart and left out of all three: wall, stepping and host), which gives:
 
 - the device's own rate: active particle-steps per second of stepping;
 - the time per step as the batch empties (worlds retire as they finish): tenths of the
@@ -18,7 +18,10 @@ apart and left out of both), which gives:
 
 from __future__ import annotations
 
+import cProfile
+import io
 import json
+import pstats
 import sys
 import time
 
@@ -27,15 +30,16 @@ import numpy as np
 from demwarp import simulation
 from study import build_parser, load_kernels, run_twin  # benchmarks/study.py, beside this file
 
-CALLS: list = []   # (steps, seconds, active particles, particles in the simulation)
+CALLS: list = []   # (steps, seconds, active particles, particles, seconds of the count)
 
 
 def _timed_step(original):
     def step(self, n=1):
-        active = int(self.state.active.numpy().sum())
         t0 = time.perf_counter()
+        active = int(self.state.active.numpy().sum())
+        t1 = time.perf_counter()
         original(self, n)
-        CALLS.append((int(n), time.perf_counter() - t0, active, int(self.state.n)))
+        CALLS.append((int(n), time.perf_counter() - t1, active, int(self.state.n), t1 - t0))
     return step
 
 
@@ -43,9 +47,9 @@ def profile(twin: str, preset: str, n: int, device: str) -> dict:
     CALLS.clear()
     t0 = time.perf_counter()
     row = run_twin(twin, preset, n, device)
-    wall = time.perf_counter() - t0
-    calls = np.array(CALLS, dtype=float).reshape(-1, 4)
-    steps, secs, active, total = calls.T
+    calls = np.array(CALLS, dtype=float).reshape(-1, 5)
+    steps, secs, active, total, counting = calls.T
+    wall = time.perf_counter() - t0 - float(counting.sum())
     stepping = float(secs.sum())
     # tenths of the batch's steps, in order
     edges = np.linspace(0, steps.sum(), 11)
@@ -61,17 +65,30 @@ def profile(twin: str, preset: str, n: int, device: str) -> dict:
                 particles=int(total.max()) if total.size else 0, wall_s=round(wall, 2),
                 stepping_s=round(stepping, 2), host_s=round(wall - stepping, 2),
                 step_calls=int(steps.size), steps=int(steps.sum()),
-                rate_wall=row["particle_steps_per_s"],
+                rate_wall=row["particle_steps_per_s"] * row["wall_s"] / wall,
                 rate_stepping=float((steps * active).sum() / stepping) if stepping else 0.0,
                 tenths=tenths)
 
 
 def main(argv=None):
-    a = build_parser(__doc__.splitlines()[0]).parse_args(argv)
+    parser = build_parser(__doc__.splitlines()[0])
+    parser.add_argument("--functions", type=int, default=0,
+                        help="list the N functions with the most time (cProfile)")
+    a = parser.parse_args(argv)
     load_kernels(a.device)
     simulation.Simulation.step = _timed_step(simulation.Simulation.step)
     for twin in a.twins.split(","):
+        profiler = cProfile.Profile() if a.functions else None
+        if profiler:
+            profiler.enable()
         r = profile(twin, a.preset, a.samples, a.device)
+        if profiler:
+            profiler.disable()
+            text = io.StringIO()
+            stats = pstats.Stats(profiler, stream=text)
+            stats.sort_stats("cumulative").print_stats(r"/(twins|demwarp)/", a.functions)
+            stats.sort_stats("tottime").print_stats(a.functions)
+            print(text.getvalue(), file=sys.stderr, flush=True)
         if a.json:
             print(json.dumps(r), flush=True)
             continue
