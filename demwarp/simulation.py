@@ -168,8 +168,9 @@ def angular_momentum(orientations, inertia, spins) -> np.ndarray:
 class Control:
     """Wall motion per world: the walls as they move (host records, the Model keeps the
     initial ones), their schedules, and the device array the force kernel reads.
-    :meth:`set_wall` changes a wall in place, so a captured CUDA graph keeps reading the
-    same array and stays valid."""
+    :meth:`set_wall` changes a wall on the host; :meth:`upload` (which the solver calls
+    before it steps) copies the changed slots into that array in place, so a captured
+    CUDA graph keeps reading the same array and stays valid."""
 
     KINDS = {"annulus": kernels.WALL_ANNULUS, "cylinder": kernels.WALL_CYLINDER,
              "cone": kernels.WALL_CONE, "rectangle": kernels.WALL_RECTANGLE}
@@ -184,6 +185,7 @@ class Control:
         if not self.structs:
             self.structs = [self._struct(None, 0)]
         self.walls = wp.array(self.structs, dtype=kern.Wall, device=device)
+        self.changed: set[int] = set()   # slots set on the host since the last upload
         # pending schedule entries: (time, world, slot, Motion), earliest first
         self.pending = sorted(((m.time, w, k, m) for w, walls in enumerate(self.world_walls)
                                for k, wall in enumerate(walls) for m in wall.schedule),
@@ -255,7 +257,24 @@ class Control:
                 changes["radius"] = float(radius)
             walls[k] = walls[k].moved(**changes)
             self.structs[w * self.model.n_walls + k] = self._struct(walls[k], step)
-        wp.copy(self.walls, wp.array(self.structs, dtype=self.kern.Wall, device=self.device))
+            self.changed.add(w * self.model.n_walls + k)
+
+    def upload(self):
+        """Copy the wall slots changed since the last upload into the device array, in
+        place, one copy per run of neighbouring slots (a twin that moves one world's
+        wall at a time then costs one small copy, not the whole batch's walls)."""
+        if not self.changed:
+            return
+        slots = sorted(self.changed)
+        self.changed.clear()
+        src = wp.array([self.structs[i] for i in slots], dtype=self.kern.Wall,
+                       device=self.device)
+        start = 0
+        for j in range(1, len(slots) + 1):
+            if j == len(slots) or slots[j] != slots[j - 1] + 1:
+                wp.copy(self.walls, src, dest_offset=slots[start], src_offset=start,
+                        count=j - start)
+                start = j
 
     def next_event_step(self, dt: float) -> int | None:
         """The step of the next pending schedule entry (None if none is left): the
@@ -541,6 +560,7 @@ class Solver:
 
     def _advance(self, state: State, control: Control, k: int):
         """k steps: whole CUDA graphs of ``graph_steps`` steps, the rest eagerly."""
+        control.upload()
         self._bind(state, control)
         rest = k
         if self.use_graph:

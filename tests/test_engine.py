@@ -5,6 +5,7 @@ import math
 
 import numpy as np
 import pytest
+import warp as wp
 
 from demwarp import io
 from demwarp.materials import (ContactLaw, Material, SizeDistribution, check_time_step,
@@ -270,6 +271,27 @@ def test_translating_wall_lifts_and_stops():
     assert sim.wall_origin(0, 0)[2] == pytest.approx(5e-4, rel=1e-6)
 
 
+def test_wall_changes_reach_the_device_slot_by_slot():
+    """Control.upload copies only the changed slots (runs of neighbours); the device
+    array then equals the host's structs, and the other slots are untouched."""
+    b = ModelBuilder(gravity=(0, 0, 0))
+    for _ in range(5):
+        b.add_world([[0, 0, 0.01]], [R], material=MAT, law=ContactLaw(), box=BOX,
+                    walls=[Wall.plane([0, 0, 0], [0, 0, 1]), Wall.plane([0, 0, 0.02], [0, 0, -1])])
+    solver = Solver(b.finalize(), dt=2e-6)
+    control = solver.new_control()
+    before = control.walls.numpy().copy()
+    for w, k in [(0, 1), (1, 0), (1, 1), (4, 0)]:    # slots 1, 2, 3 and 8
+        control.set_wall(k, w, 0, 2e-6, velocity=[0, 0, 0.01 * (w + 1)])
+    assert control.walls.numpy().tobytes() == before.tobytes()     # not yet on the device
+    control.upload()
+    after = control.walls.numpy()
+    host = wp.array(control.structs, dtype=solver.kern.Wall, device=solver.device).numpy()
+    assert after.tobytes() == host.tobytes()
+    assert np.flatnonzero(after["velocity"][:, 2]).tolist() == [1, 2, 3, 8]
+    assert after["velocity"][[1, 2, 3, 8], 2].tolist() == pytest.approx([0.01, 0.02, 0.02, 0.05])
+
+
 def test_solver_steps_a_state_and_control_of_its_own():
     b = ModelBuilder()
     x, r = _bed(120, 3)
@@ -284,7 +306,9 @@ def test_solver_steps_a_state_and_control_of_its_own():
     # wall motion changes in place: the array the kernels (and a CUDA graph) read stays
     before = control.walls.ptr
     control.set_wall(0, None, 150, 1e-5, velocity=[0, 0, 0.01])
-    assert control.walls.ptr == before
+    solver.step(state, control, 1e-5, n=1)     # uploads the change before stepping
+    assert control.walls.ptr == before and not control.changed
+    assert control.walls.numpy()[0]["velocity"].tolist() == pytest.approx([0, 0, 0.01])
     assert control.world_walls[0][0].velocity.tolist() == [0, 0, 0.01]
     assert model.worlds[0].walls[0].velocity.tolist() == [0, 0, 0]    # the Model is static
     with pytest.raises(ValueError, match="steps at dt = 1e-05 s, got 2e-05"):
