@@ -353,6 +353,34 @@ def test_heap_silhouette_single_sphere():
     assert along.sum() > 0
 
 
+def test_heap_angles_on_the_device_equal_the_host_function():
+    """heap_angles paints every heap's silhouettes at once in Warp kernels; on the CPU in
+    float64 its results are heap_angle's exactly, heap by heap (heaps of several sizes
+    and slopes, spheres off the support and below its face, one heap with no sphere
+    over the support)."""
+    b, res = 0.040, 10000.0
+    heaps = []
+    for s in range(5):
+        rng = np.random.default_rng(s)
+        n = 300 + 60 * s
+        rho, th = rng.uniform(0, 0.024, n), rng.uniform(0, 2 * math.pi, n)
+        z = (np.maximum(0.02 - rho, 0) * math.tan(math.radians(30 + 3 * s))
+             * rng.uniform(0, 1, n) - 0.0004 * (s == 2))
+        heaps.append((np.column_stack([rho * np.cos(th), rho * np.sin(th), z]),
+                      rng.uniform(2e-4, 4e-4, n)))
+    heaps.append((np.array([[0.0, 0.0, -0.01]]), np.array([0.001])))
+    got = measure.heap_angles(heaps, n_views=8, base_diameter=b, px_per_m=res, device="cpu")
+    for (x, r), dev in zip(heaps, got):
+        host = measure.heap_angle(x, r, n_views=8, base_diameter=b, px_per_m=res)
+        assert host.keys() == dev.keys()
+        for key in host:
+            np.testing.assert_array_equal(np.asarray(dev[key]), np.asarray(host[key]),
+                                          err_msg=key)
+    assert got[0]["angle_deg"] > 5 and got[-1]["angle_deg"] == 0.0
+    with pytest.raises(ValueError, match="n_views"):
+        measure.heap_angles(heaps, n_views=0)
+
+
 def test_heap_bad_input():
     with pytest.raises(ValueError, match="positions"):
         measure.heap_angle(np.zeros((5, 2)), 0.001)

@@ -24,7 +24,8 @@ Procedure:
    lift, the status is ``timeout`` and no angle is reported (NaN / JSON null).
 
 Measures (:func:`twins.measure.heap_angle`: silhouette over the 40 mm base, area-equivalent
-isosceles triangle, 16 views over 180 deg): ``angle_of_repose_deg`` (mean of the views),
+isosceles triangle, 16 views over 180 deg; every world's silhouettes are painted at once on
+the simulation's device by :func:`twins.measure.heap_angles`, with the same results): ``angle_of_repose_deg`` (mean of the views),
 ``angle_of_repose_std_deg`` (spread over the views), ``angle_of_repose_views_deg``,
 ``angle_of_repose_flank_deg`` (a second definition: straight lines fitted to each view's
 outline between 20 and 80 % of its height, :func:`twins.measure.flank_line_angle`),
@@ -337,6 +338,10 @@ def run_heap_batch(parameter_sets, preset="tiny", seeds=0, *, device=None,
     wall_s = time.perf_counter() - t0
 
     base = PRESETS["paper"]
+    measured = [w for w in range(nw) if final[w] is not None]
+    views = dict(zip(measured, measure.heap_angles(
+        [final[w][:2] for w in measured], n_views=N_VIEWS, base_diameter=2 * SUPPORT_RADIUS,
+        px_per_m=preset.px_per_m, device=sim.device)))
     out = []
     for w in range(nw):
         status = "ok" if phase[w] == DONE else "timeout"
@@ -355,8 +360,7 @@ def run_heap_batch(parameter_sets, preset="tiny", seeds=0, *, device=None,
         fin = None
         if final[w] is not None:
             x, r, m = final[w]
-            res = measure.heap_angle(x, r, n_views=N_VIEWS, base_diameter=2 * SUPPORT_RADIUS,
-                                     px_per_m=preset.px_per_m)
+            res = views[w]
             on = (np.hypot(x[:, 0], x[:, 1]) < SUPPORT_RADIUS) & (x[:, 2] > 0)
             measures.update(angle_of_repose_deg=res["angle_deg"],
                             angle_of_repose_std_deg=res["angle_std_deg"],

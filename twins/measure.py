@@ -859,6 +859,11 @@ def heap_angle(positions, radii, n_views=16, base_diameter=0.040, px_per_m=20000
             flanks[k] = flank_line_angle(*silhouette_profile(img, res, b))
         except ValueError:  # no flank between 20 and 80 % of the height
             pass
+    return _heap_result(areas, flanks, views, height, res, b)
+
+
+def _heap_result(areas, flanks, views, height, res, b) -> dict:
+    """heap_angle's record from the views' silhouette areas and flank angles."""
     angles = np.degrees(np.arctan(4.0 * areas / b**2))
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
@@ -875,6 +880,134 @@ def heap_angle(positions, radii, n_views=16, base_diameter=0.040, px_per_m=20000
         "px_per_m": res,
         "base_diameter_m": b,
     }
+
+
+@wp.kernel
+def _paint_silhouettes(p: wp.array(dtype=wp.vec3d), radius: wp.array(dtype=wp.float64),
+                       world: wp.array(dtype=int), sin_th: wp.float64, cos_th: wp.float64,
+                       half_base: wp.float64, du: wp.float64, dv: wp.float64,
+                       rows: wp.array(dtype=int), diff: wp.array3d(dtype=int)):
+    # one thread per sphere: heap_silhouette's projection and keep rule, then the column
+    # intervals and roundings of _raster_discs, in float64, so the images agree; each
+    # interval is added to a difference array (integer sums: in any order the same)
+    q = wp.tid()
+    x = p[q]
+    r = radius[q]
+    u = -x[0] * sin_th + x[1] * cos_th
+    v = x[2]
+    if not (v + r > wp.float64(0.0) and wp.abs(u) - r < half_base):
+        return
+    w = world[q]
+    nu = diff.shape[2]
+    nv = rows[w]
+    v_top = wp.float64(nv) * dv
+    j_lo = int(wp.ceil((u - r + half_base) / du - wp.float64(0.5)))
+    span = int(wp.ceil(wp.float64(2.0) * r / du)) + 2
+    for j in range(j_lo, j_lo + span):
+        if j < 0 or j >= nu:
+            continue
+        uc = -half_base + (wp.float64(j) + wp.float64(0.5)) * du
+        h2 = r * r - (uc - u) * (uc - u)
+        if h2 <= wp.float64(0.0):
+            continue
+        h = wp.sqrt(h2)
+        i_lo = wp.max(int(wp.ceil((v_top - v - h) / dv - wp.float64(0.5))), 0)
+        i_hi = wp.min(int(wp.floor((v_top - v + h) / dv - wp.float64(0.5))), nv - 1)
+        if i_lo <= i_hi:
+            wp.atomic_add(diff, w, i_lo, j, 1)
+            wp.atomic_add(diff, w, i_hi + 1, j, -1)
+
+
+@wp.kernel
+def _silhouette_columns(diff: wp.array3d(dtype=int), rows: wp.array(dtype=int),
+                        view: int, filled: wp.array3d(dtype=int), top: wp.array3d(dtype=int)):
+    # one thread per (world, column): its filled pixels and its highest filled row
+    w, j = wp.tid()
+    n = int(0)
+    first = int(-1)
+    cover = int(0)
+    for i in range(rows[w]):
+        cover += diff[w, i, j]
+        if cover > 0:
+            n += 1
+            if first < 0:
+                first = i
+    filled[w, view, j] = n
+    top[w, view, j] = first
+
+
+def heap_angles(heaps, n_views=16, base_diameter=0.040, px_per_m=20000.0,
+                device=None) -> list[dict]:
+    """:func:`heap_angle` of many heaps at once, the silhouettes painted on ``device``
+    (one thread per sphere and view; only each column's filled pixels and top row come
+    back; the images are difference arrays, an interval per column a sphere covers, as in
+    :func:`_raster_discs`). ``heaps``: a list of (positions, radii) pairs. On the CPU the images are
+    those of :func:`heap_silhouette` exactly, and so are the results."""
+    if int(n_views) != n_views or n_views < 1:
+        raise ValueError(f"n_views must be a positive integer, got {n_views!r}")
+    b = _positive("base_diameter", base_diameter)
+    res = _positive("px_per_m", px_per_m)
+    nu = max(1, int(round(b * res)))
+    du, dv = b / nu, 1.0 / res
+    pix_area = du * dv
+    views = np.arange(int(n_views)) * np.pi / int(n_views)
+    kept, heights = [], np.zeros(len(heaps))
+    for k, (positions, radii) in enumerate(heaps):
+        p, r = _heap_inputs(positions, radii)
+        over = (np.hypot(p[:, 0], p[:, 1]) - r < b / 2) & (p[:, 2] + r > 0)
+        heights[k] = float(np.max(p[over, 2] + r[over])) if over.any() else 0.0
+        kept.append((p[over], r[over]))
+    rows = np.array([max(1, int(np.ceil(h / dv - 1e-9))) for h in heights], dtype=np.int32)
+    filled = np.zeros((len(heaps), views.size, nu), np.int64)
+    top = np.full((len(heaps), views.size, nu), -1, np.int64)
+    # the heaps in groups whose difference images stay below about 256 MB
+    order = np.arange(len(heaps))
+    start = 0
+    while start < len(heaps):
+        stop = start + 1
+        while stop < len(heaps) and (stop + 1 - start) * (int(rows[start:stop + 1].max()) + 1) \
+                * nu * 4 <= 256 * 2**20:
+            stop += 1
+        group = order[start:stop]
+        sizes = [kept[k][0].shape[0] for k in group]
+        if sum(sizes):
+            pg = np.concatenate([kept[k][0] for k in group])
+            rg = np.concatenate([kept[k][1] for k in group])
+            wg = np.repeat(np.arange(group.size, dtype=np.int32), sizes)
+            rows_g = wp.array(rows[group], dtype=int, device=device)
+            diff = wp.zeros((group.size, int(rows[group].max()) + 1, nu), dtype=int,
+                            device=device)
+            fill_g = wp.zeros((group.size, views.size, nu), dtype=int, device=device)
+            top_g = wp.zeros((group.size, views.size, nu), dtype=int, device=device)
+            args = [wp.array(pg, dtype=wp.vec3d, device=device),
+                    wp.array(rg, dtype=wp.float64, device=device),
+                    wp.array(wg, dtype=int, device=device)]
+            for v, th in enumerate(views):
+                diff.zero_()
+                wp.launch(_paint_silhouettes, dim=pg.shape[0], device=device,
+                          inputs=[*args, wp.float64(np.sin(th)), wp.float64(np.cos(th)),
+                                  wp.float64(b / 2), wp.float64(du), wp.float64(dv), rows_g,
+                                  diff])
+                wp.launch(_silhouette_columns, dim=(group.size, nu), device=device,
+                          inputs=[diff, rows_g, v, fill_g, top_g])
+            filled[group] = fill_g.numpy()
+            top[group] = top_g.numpy()
+        start = stop
+    u = -b / 2 + (np.arange(nu) + 0.5) * b / nu
+    out = []
+    for k in range(len(heaps)):
+        areas = np.zeros(views.size)
+        flanks = np.full(views.size, np.nan)
+        if heights[k] > 0:
+            areas = filled[k].sum(axis=1) * pix_area
+            profile = np.where(top[k] >= 0, (rows[k] - top[k]) / res, 0.0)
+            for v in range(views.size):
+                try:
+                    flanks[v] = flank_line_angle(u, profile[v])
+                except ValueError:  # no flank between 20 and 80 % of the height
+                    pass
+        out.append(_heap_result(areas, flanks, views, heights[k], res, b))
+    return out
 
 
 # --------------------------------------------------------------------------- GranuFlow
