@@ -19,6 +19,7 @@
 #   resumable); profile-TWIN-N | profbase-TWIN-N (benchmarks/profile_twin.py at tiny, N
 #   samples, this tree or the baseline tree put in .gpujob/base by git archive);
 #   functions-TWIN-N (profile_twin.py --functions 30: the host functions, under cProfile);
+#   kernels-N (benchmarks/step_kernels.py: a heap batch's step, kernel by kernel);
 #   hidden-CASE (benchmarks/hidden_mechanisms.py with the heap at small and the drum at
 #   tiny-long, --suggest, resumable from its cache); mcc-SERIES-PRESET (demwarp diagnose
 #   of examples/mcc, mu_r and CED free, 45 rpm held out, resumable).  Tasks joined by
@@ -68,6 +69,8 @@ task() {  # task T LEFT: one task, its log in /root/runs/logs/T.log
     profile-*) IFS=- read -r _ TW N <<< "$T"
       timeout $LEFT python3 benchmarks/profile_twin.py --device cuda --preset tiny \
         --samples $N --twins $TW > $L 2>&1 ;;
+    kernels-*) timeout $LEFT python3 benchmarks/step_kernels.py --device cuda --preset tiny \
+        --samples ${T#kernels-} > $L 2>&1 ;;
     functions-*) IFS=- read -r _ TW N <<< "$T"
       timeout $LEFT python3 benchmarks/profile_twin.py --device cuda --preset tiny \
         --samples $N --twins $TW --functions 30 > $L 2>&1 ;;
