@@ -226,11 +226,13 @@ class Wall:
             return self.origin + s[:, None] * self.tangent + t[:, None] * side
         h = rel @ self.axis
         radial = rel - h[:, None] * self.axis
-        rho = np.linalg.norm(radial, axis=1)
-        other = np.array([0.0, 1.0, 0.0]) if abs(self.axis[0]) > 0.9 else np.array([1.0, 0, 0])
-        fallback = np.cross(self.axis, other)
-        fallback /= np.linalg.norm(fallback)
-        e = np.where(rho[:, None] > 0, radial / np.maximum(rho, 1e-300)[:, None], fallback)
+        rho = np.sqrt(np.einsum("ij,ij->i", radial, radial))
+        on_axis = rho <= 0
+        e = radial / np.where(on_axis, 1.0, rho)[:, None]
+        if on_axis.any():    # a point on the axis: any radial direction will do
+            other = np.array([0.0, 1.0, 0.0]) if abs(self.axis[0]) > 0.9 else np.array([1.0, 0, 0])
+            fallback = np.cross(self.axis, other)
+            e[on_axis] = fallback / np.linalg.norm(fallback)
         if self.kind == "annulus":
             hq, rq = np.zeros_like(h), np.clip(rho, self.inner_radius, self.radius)
         elif self.kind == "cylinder":
@@ -245,7 +247,8 @@ class Wall:
     def surface_point_distance(self, p: np.ndarray) -> np.ndarray:
         """Distance from points p (n x 3) to the wall surface (host-side, for checks)."""
         p = np.atleast_2d(np.asarray(p, float))
-        return np.linalg.norm(p - self.closest_points(p), axis=1)
+        d = p - self.closest_points(p)
+        return np.sqrt(np.einsum("ij,ij->i", d, d))
 
     def same_surface(self, other: "Wall") -> bool:
         if self.kind != other.kind or abs(abs(self.axis @ other.axis) - 1) > 1e-9:
