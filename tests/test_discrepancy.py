@@ -404,13 +404,15 @@ def heap_cache(tmp_path_factory):
 
 
 TWIN_CASES = [
-    # (hidden extension, fixed ced, the hidden mechanism)
-    ({"cohesion_range": 0.03}, 5000.0, "cohesion range"),
-    ({}, 0.0, None),  # the null case: no hidden extension
+    # (hidden extension, fixed ced, the hidden mechanism); the cohesive case shares no
+    # simulation with the others (its fixed ced differs), so it runs in a group of its
+    # own and the two test processes share the work more evenly
+    pytest.param({"cohesion_range": 0.03}, 5000.0, "cohesion range",
+                 marks=pytest.mark.xdist_group("discrepancy-cohesive")),
+    pytest.param({}, 0.0, None, marks=pytest.mark.xdist_group("discrepancy")),  # nothing hidden
 ]
 
 
-@pytest.mark.xdist_group("discrepancy")
 @pytest.mark.parametrize("hidden, ced, name", TWIN_CASES)
 def test_twin_hidden_extension_is_detected(hidden, ced, name, heap_cache, tmp_path):
     """What heap data alone support, asserted: the misfit is detected, the hidden
