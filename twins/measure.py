@@ -648,12 +648,26 @@ def measure_interfaces(interfaces, diameter_m=0.084, chord=0.2, rotation="clockw
 # --------------------------------------------------------------------------- GranuDrum on the device
 
 
+@wp.func
+def _disc_rows(u: wp.float64, v: wp.float64, r: wp.float64, j: int, u0: wp.float64,
+               du: wp.float64, v_top: wp.float64, dv: wp.float64, nv: int):
+    # the rows [lo, hi] (none when lo > hi) of column j (centre u0 + (j + 0.5) du) that
+    # the disc (u, v, r) covers, row i's centre at v_top - (i + 0.5) dv: the column
+    # intervals and roundings of _raster_discs, in float64, so the images agree
+    uc = u0 + (wp.float64(j) + wp.float64(0.5)) * du
+    h2 = r * r - (uc - u) * (uc - u)
+    if h2 <= wp.float64(0.0):
+        return wp.vec2i(0, -1)
+    h = wp.sqrt(h2)
+    return wp.vec2i(wp.max(int(wp.ceil((v_top - v - h) / dv - wp.float64(0.5))), 0),
+                    wp.min(int(wp.floor((v_top - v + h) / dv - wp.float64(0.5))), nv - 1))
+
+
 @wp.kernel
 def _paint_discs(x: wp.array(dtype=Any), radius: wp.array(dtype=wp.float64),
                  active: wp.array(dtype=int), world: wp.array(dtype=int),
                  diameter: wp.float64, stamp: int, mark: wp.array3d(dtype=int)):
-    # one thread per particle: stamp every pixel whose centre its disc covers; the same
-    # column intervals and roundings as _raster_discs, in float64, so the images agree
+    # one thread per particle: stamp every pixel whose centre its disc covers
     p = wp.tid()
     if active[p] == 0:
         return
@@ -666,17 +680,9 @@ def _paint_discs(x: wp.array(dtype=Any), radius: wp.array(dtype=wp.float64),
     j_lo = int(wp.ceil((u - r + half) / du - wp.float64(0.5)))
     span = int(wp.ceil(wp.float64(2.0) * r / du)) + 2
     w = world[p]
-    for j in range(j_lo, j_lo + span):
-        if j < 0 or j >= n:
-            continue
-        uc = -half + (wp.float64(j) + wp.float64(0.5)) * du
-        h2 = r * r - (uc - u) * (uc - u)
-        if h2 <= wp.float64(0.0):
-            continue
-        h = wp.sqrt(h2)
-        i_lo = wp.max(int(wp.ceil((half - v - h) / du - wp.float64(0.5))), 0)
-        i_hi = wp.min(int(wp.floor((half - v + h) / du - wp.float64(0.5))), n - 1)
-        for i in range(i_lo, i_hi + 1):
+    for j in range(wp.max(j_lo, 0), wp.min(j_lo + span, n)):
+        rows = _disc_rows(u, v, r, j, -half, du, half, du, n)
+        for i in range(rows[0], rows[1] + 1):
             mark[w, i, j] = stamp
 
 
@@ -887,9 +893,8 @@ def _paint_silhouettes(p: wp.array(dtype=wp.vec3d), radius: wp.array(dtype=wp.fl
                        world: wp.array(dtype=int), sin_th: wp.float64, cos_th: wp.float64,
                        half_base: wp.float64, du: wp.float64, dv: wp.float64,
                        rows: wp.array(dtype=int), diff: wp.array3d(dtype=int)):
-    # one thread per sphere: heap_silhouette's projection and keep rule, then the column
-    # intervals and roundings of _raster_discs, in float64, so the images agree; each
-    # interval is added to a difference array (integer sums: in any order the same)
+    # one thread per sphere: heap_silhouette's projection and keep rule, then each
+    # column's interval added to a difference array (integer sums: in any order the same)
     q = wp.tid()
     x = p[q]
     r = radius[q]
@@ -903,19 +908,11 @@ def _paint_silhouettes(p: wp.array(dtype=wp.vec3d), radius: wp.array(dtype=wp.fl
     v_top = wp.float64(nv) * dv
     j_lo = int(wp.ceil((u - r + half_base) / du - wp.float64(0.5)))
     span = int(wp.ceil(wp.float64(2.0) * r / du)) + 2
-    for j in range(j_lo, j_lo + span):
-        if j < 0 or j >= nu:
-            continue
-        uc = -half_base + (wp.float64(j) + wp.float64(0.5)) * du
-        h2 = r * r - (uc - u) * (uc - u)
-        if h2 <= wp.float64(0.0):
-            continue
-        h = wp.sqrt(h2)
-        i_lo = wp.max(int(wp.ceil((v_top - v - h) / dv - wp.float64(0.5))), 0)
-        i_hi = wp.min(int(wp.floor((v_top - v + h) / dv - wp.float64(0.5))), nv - 1)
-        if i_lo <= i_hi:
-            wp.atomic_add(diff, w, i_lo, j, 1)
-            wp.atomic_add(diff, w, i_hi + 1, j, -1)
+    for j in range(wp.max(j_lo, 0), wp.min(j_lo + span, nu)):
+        rows_j = _disc_rows(u, v, r, j, -half_base, du, v_top, dv, nv)
+        if rows_j[0] <= rows_j[1]:
+            wp.atomic_add(diff, w, rows_j[0], j, 1)
+            wp.atomic_add(diff, w, rows_j[1] + 1, j, -1)
 
 
 @wp.kernel
