@@ -404,16 +404,19 @@ def heap_cache(tmp_path_factory):
 
 
 TWIN_CASES = [
-    # (hidden extension, fixed ced, the hidden mechanism); the cohesive case shares no
-    # simulation with the others (its fixed ced differs), so it runs in a group of its
-    # own and the two test processes share the work more evenly
-    pytest.param({"cohesion_range": 0.03}, 5000.0, "cohesion range",
-                 marks=pytest.mark.xdist_group("discrepancy-cohesive")),
-    pytest.param({}, 0.0, None, marks=pytest.mark.xdist_group("discrepancy")),  # nothing hidden
+    # (hidden extension, fixed ced, the hidden mechanism)
+    ({"cohesion_range": 0.03}, 5000.0, "cohesion range"),
+    ({}, 0.0, None),  # the null case: no hidden extension
 ]
+# The cohesive case (fixed ced 5e3) shares no simulation with the tests at ced 0, only
+# with the measurement plan's test, which reads its cache: those two run in one group,
+# the others in another, so that the two test processes share the work more evenly.
+COHESIVE = pytest.mark.xdist_group("discrepancy-cohesive")
+AT_CED_0 = pytest.mark.xdist_group("discrepancy")
 
 
-@pytest.mark.parametrize("hidden, ced, name", TWIN_CASES)
+@pytest.mark.parametrize("hidden, ced, name", [pytest.param(*TWIN_CASES[0], marks=COHESIVE),
+                                                pytest.param(*TWIN_CASES[1], marks=AT_CED_0)])
 def test_twin_hidden_extension_is_detected(hidden, ced, name, heap_cache, tmp_path):
     """What heap data alone support, asserted: the misfit is detected, the hidden
     mechanism's own simulated sensitivity explains most of it with strong evidence
@@ -447,7 +450,7 @@ def test_twin_hidden_extension_is_detected(hidden, ced, name, heap_cache, tmp_pa
     assert res["heldout_error_extended"] < res["heldout_error_base"]
 
 
-@pytest.mark.xdist_group("discrepancy")
+@AT_CED_0
 def test_twin_hidden_shape_is_absorbed_by_rolling_friction(heap_cache, tmp_path):
     """Elongated particles (AR 2 clumps, mu_r 0.15) measured, spheres as the base model,
     mu_r free, heap data alone (``micro``, lift 40 and 80 mm/s, 80 held out).  What these
@@ -483,7 +486,7 @@ def test_twin_hidden_shape_is_absorbed_by_rolling_friction(heap_cache, tmp_path)
 
 
 
-@pytest.mark.xdist_group("discrepancy")
+@AT_CED_0
 def test_twin_hidden_rolling_damping_is_absorbed_by_rolling_friction(heap_cache):
     """EPSD rolling damping 0.5 hidden (mu_r 0.15), mu_r free, heap data alone
     (``micro``, lift 40 and 80 mm/s, 80 held out).  What these data support, asserted:
@@ -521,7 +524,7 @@ def _pair(table, a, b):
     return next(p for p in table if {p["a"], p["b"]} == {a, b})
 
 
-@pytest.mark.xdist_group("discrepancy")
+@COHESIVE
 def test_twin_plan_separates_what_heap_data_cannot(heap_cache, tmp_path):
     """The heap twin itself (``micro``, cohesion range 0.03 at CED 5e3 hidden, lift 40
     and 80 mm/s): wall friction and cohesion range both explain the misfit (Delta BIC
@@ -547,6 +550,7 @@ def test_twin_plan_separates_what_heap_data_cannot(heap_cache, tmp_path):
 
 
 @pytest.mark.slow
+@COHESIVE
 def test_twin_plan_outcome(heap_cache):
     """The plan's first lift speed (10 mm/s) measured (the same truth, new noise) and the
     diagnosis rerun: cohesion range, the hidden mechanism, is named first and chosen
