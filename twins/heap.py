@@ -26,7 +26,8 @@ Procedure:
 Measures (:func:`twins.measure.heap_angle`: silhouette over the 40 mm base, area-equivalent
 isosceles triangle, 16 views over 180 deg; every world's silhouettes are painted at once on
 the simulation's device by :func:`twins.measure.heap_angles`, with the same results):
-``angle_of_repose_deg`` (mean of the views), ``angle_of_repose_std_deg`` (spread over the views), ``angle_of_repose_views_deg``,
+``angle_of_repose_deg`` (mean of the views), ``angle_of_repose_std_deg`` (spread over the
+views), ``angle_of_repose_views_deg``,
 ``angle_of_repose_flank_deg`` (a second definition: straight lines fitted to each view's
 outline between 20 and 80 % of its height, :func:`twins.measure.flank_line_angle`),
 ``heap_height_mm`` (top of the highest sphere over the support), ``heap_mass_g`` (mass

@@ -861,11 +861,17 @@ def heap_angle(positions, radii, n_views=16, base_diameter=0.040, px_per_m=20000
     for k, th in enumerate(views if height > 0 else ()):
         img = heap_silhouette(p[over], r[over], th, b, res, height=height)
         areas[k] = img.sum() * pix_area
-        try:
-            flanks[k] = flank_line_angle(*silhouette_profile(img, res, b))
-        except ValueError:  # no flank between 20 and 80 % of the height
-            pass
+        flanks[k] = _flank_or_nan(*silhouette_profile(img, res, b))
     return _heap_result(areas, flanks, views, height, res, b)
+
+
+def _flank_or_nan(u, height) -> float:
+    """:func:`flank_line_angle` of a view's outline, NaN where it has no flank between 20
+    and 80 % of its height."""
+    try:
+        return flank_line_angle(u, height)
+    except ValueError:
+        return float("nan")
 
 
 def _heap_result(areas, flanks, views, height, res, b) -> dict:
@@ -938,8 +944,8 @@ def heap_angles(heaps, n_views=16, base_diameter=0.040, px_per_m=20000.0,
     """:func:`heap_angle` of many heaps at once, the silhouettes painted on ``device``
     (one thread per sphere and view; only each column's filled pixels and top row come
     back; the images are difference arrays, an interval per column a sphere covers, as in
-    :func:`_raster_discs`). ``heaps``: a list of (positions, radii) pairs. On the CPU the images are
-    those of :func:`heap_silhouette` exactly, and so are the results."""
+    :func:`_raster_discs`). ``heaps``: a list of (positions, radii) pairs. On the CPU the
+    images are those of :func:`heap_silhouette` exactly, and so are the results."""
     if int(n_views) != n_views or n_views < 1:
         raise ValueError(f"n_views must be a positive integer, got {n_views!r}")
     b = _positive("base_diameter", base_diameter)
@@ -958,22 +964,21 @@ def heap_angles(heaps, n_views=16, base_diameter=0.040, px_per_m=20000.0,
     filled = np.zeros((len(heaps), views.size, nu), np.int64)
     top = np.full((len(heaps), views.size, nu), -1, np.int64)
     # the heaps in groups whose difference images stay below about 256 MB
-    order = np.arange(len(heaps))
     start = 0
     while start < len(heaps):
-        stop = start + 1
-        while stop < len(heaps) and (stop + 1 - start) * (int(rows[start:stop + 1].max()) + 1) \
+        stop, tallest = start + 1, int(rows[start])
+        while stop < len(heaps) and (stop + 1 - start) * (max(tallest, int(rows[stop])) + 1) \
                 * nu * 4 <= 256 * 2**20:
+            tallest = max(tallest, int(rows[stop]))
             stop += 1
-        group = order[start:stop]
+        group = np.arange(start, stop)
         sizes = [kept[k][0].shape[0] for k in group]
         if sum(sizes):
             pg = np.concatenate([kept[k][0] for k in group])
             rg = np.concatenate([kept[k][1] for k in group])
             wg = np.repeat(np.arange(group.size, dtype=np.int32), sizes)
             rows_g = wp.array(rows[group], dtype=int, device=device)
-            diff = wp.zeros((group.size, int(rows[group].max()) + 1, nu), dtype=int,
-                            device=device)
+            diff = wp.zeros((group.size, tallest + 1, nu), dtype=int, device=device)
             fill_g = wp.zeros((group.size, views.size, nu), dtype=int, device=device)
             top_g = wp.zeros((group.size, views.size, nu), dtype=int, device=device)
             args = [wp.array(pg, dtype=wp.vec3d, device=device),
@@ -998,11 +1003,7 @@ def heap_angles(heaps, n_views=16, base_diameter=0.040, px_per_m=20000.0,
         if heights[k] > 0:
             areas = filled[k].sum(axis=1) * pix_area
             profile = np.where(top[k] >= 0, (rows[k] - top[k]) / res, 0.0)
-            for v in range(views.size):
-                try:
-                    flanks[v] = flank_line_angle(u, profile[v])
-                except ValueError:  # no flank between 20 and 80 % of the height
-                    pass
+            flanks = np.array([_flank_or_nan(u, h) for h in profile])
         out.append(_heap_result(areas, flanks, views, heights[k], res, b))
     return out
 
