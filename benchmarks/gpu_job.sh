@@ -75,7 +75,7 @@ task() {  # task T LEFT: one task, its log in /root/runs/logs/T.log
       timeout $LEFT python3 benchmarks/profile_twin.py --device cuda --preset tiny \
         --samples $N --twins $TW --functions 30 > $L 2>&1 ;;
     profbase-*) IFS=- read -r _ TW N <<< "$T"
-      (cd .gpujob/base && PYTHONPATH=/root/site:$PWD WARP_CACHE_PATH=/root/wcache-base \
+      (cd .gpujob/base && PYTHONPATH=/root/site:$PWD \
         timeout $LEFT python3 benchmarks/profile_twin.py --device cuda --preset tiny \
         --samples $N --twins $TW) > $L 2>&1 ;;
     hidden-*) timeout $LEFT python3 benchmarks/hidden_mechanisms.py --case ${T#hidden-} \

@@ -53,6 +53,14 @@ _CACHE: dict = {}
 _CONTACT_CACHE: dict = {}
 
 
+@wp.func
+def halted(flags: wp.array(dtype=int)):
+    """Whether a neighbour list or a grid bucket overflowed in a build inside a graph.
+    Every step kernel then does nothing, so the state stays as it was at that step's
+    build, and the host grows the list and finishes the step (``Solver.step``)."""
+    return flags[FLAG_OVERFLOW] != 0 or flags[FLAG_CELL_OVERFLOW] != 0
+
+
 def kernels_for(precision: str) -> SimpleNamespace:
     """The structs, functions and kernels for ``precision`` in {"float32", "float64"}."""
     if precision not in ("float32", "float64"):
@@ -169,9 +177,12 @@ def _build(S):
         f: wp.array(dtype=V), t: wp.array(dtype=V),
         inv_mass: wp.array(dtype=S), inv_inertia: wp.array(dtype=S),
         active: wp.array(dtype=int), dt: S, step: wp.array(dtype=int),
+        flags: wp.array(dtype=int),
     ):
         """Velocity Verlet, first half: kick by dt/2, drift by dt; advances the clock."""
         i = wp.tid()
+        if halted(flags):
+            return
         if i == 0:
             step[0] = step[0] + 1
         if active[i] == 0:
@@ -195,7 +206,7 @@ def _build(S):
     ):
         """Velocity Verlet, second half kick; then sinks, sanity and skin checks."""
         i = wp.tid()
-        if active[i] == 0:
+        if halted(flags) or active[i] == 0:
             return
         vi = v[i] + f[i] * (S(0.5) * dt * inv_mass[i])
         wi = w[i] + t[i] * (S(0.5) * dt * inv_inertia[i])
@@ -250,12 +261,14 @@ def _build(S):
         body_inv_mass: wp.array(dtype=S), body_inertia: wp.array(dtype=V),
         body_active: wp.array(dtype=int), body_start: wp.array(dtype=int),
         offsets: wp.array(dtype=V), x: wp.array(dtype=V), v: wp.array(dtype=V),
-        w: wp.array(dtype=V), dt: S, step: wp.array(dtype=int),
+        w: wp.array(dtype=V), dt: S, step: wp.array(dtype=int), flags: wp.array(dtype=int),
     ):
         """Rigid bodies, first half: kick the velocity and the angular momentum by dt/2,
         drift the centre by dt, rotate freely by dt; place the members (positions,
         velocities, spins).  Advances the clock."""
         b = wp.tid()
+        if halted(flags):
+            return
         if b == 0:
             step[0] = step[0] + 1
         if body_active[b] == 0:
@@ -297,7 +310,7 @@ def _build(S):
         dt/2; the members' velocities and spins; sinks (a body whose centre leaves the
         box is removed whole), sanity and skin checks on the members."""
         b = wp.tid()
-        if body_active[b] == 0:
+        if halted(flags) or body_active[b] == 0:
             return
         xb = body_x[b]
         m = body_mass[b]
@@ -369,6 +382,26 @@ def _build(S):
             bucket_items[b * bucket_size + s] = i
         else:
             flags[FLAG_CELL_OVERFLOW] = 1
+
+    @wp.kernel
+    def commit_neighbors(count: wp.array(dtype=int), index: wp.array(dtype=int),
+                         hist: wp.array(dtype=V), bond: wp.array(dtype=int),
+                         built_count: wp.array(dtype=int), built_index: wp.array(dtype=int),
+                         built_hist: wp.array(dtype=V), built_bond: wp.array(dtype=int),
+                         flags: wp.array(dtype=int), builds: wp.array(dtype=int)):
+        """Copy a freshly built neighbour list (one thread per slot) over the one in
+        use and count it, unless the build overflowed: the list in use and its
+        histories then stay, to be built again larger."""
+        k = wp.tid()
+        if halted(flags):
+            return
+        if k == 0:
+            builds[0] = builds[0] + 1
+        if k < count.shape[0]:
+            count[k] = built_count[k]
+        index[k] = built_index[k]
+        hist[k] = built_hist[k]
+        bond[k] = built_bond[k]
 
     @wp.kernel
     def build_neighbor_list(
@@ -483,6 +516,7 @@ def _build(S):
         wall_closest_point=wall_closest_point, integrate_begin=integrate_begin,
         integrate_end=integrate_end, pack_positions=pack_positions,
         build_neighbor_list=build_neighbor_list, bin_particles=bin_particles,
+        commit_neighbors=commit_neighbors,
     )
 
 
@@ -574,10 +608,12 @@ def contact_kernel(precision: str, selection: dict):
         wall_hist: wp.array(dtype=V), wall_bond: wp.array(dtype=int), n_walls: int,
         gravity: V, dt: S, dt64: wp.float64, step: wp.array(dtype=int),
         record: wp.array(dtype=int), wall_force: wp.array(dtype=wp.vec3d), wall_torque: wp.array(dtype=wp.vec3d),
-        f: wp.array(dtype=V), t: wp.array(dtype=V),
+        f: wp.array(dtype=V), t: wp.array(dtype=V), flags: wp.array(dtype=int),
     ):
         i = wp.tid()
         n_total = x.shape[0]
+        if halted(flags):
+            return
         if active[i] == 0:
             f[i] = V()
             t[i] = V()

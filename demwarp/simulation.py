@@ -6,7 +6,7 @@ One step (velocity Verlet, as LIGGGHTS' nve/sphere):
 
 1. ``integrate_begin``: v += dt/2 f/m, w += dt/2 t/I, x += dt v (clock + 1);
 2. neighbour list rebuilt if a particle moved more than skin/2 since the last build
-   (conditional node inside a CUDA graph on the GPU);
+   (a conditional node of the graph);
 3. the force kernel composed from the model's contact sub-models
    (:func:`demwarp.kernels.contact_kernel`): body forces, particle-particle and
    particle-wall contacts;
@@ -18,9 +18,13 @@ their fixed order, its centre by velocity Verlet, its rotation by the free-rotat
 splitting of Dullweber, Leimkuhler and McLachlan, its members placed from it); the
 members are the spheres of steps 2 and 3.
 
-The host never touches particle data during a run, except to read the small flag array
-every ``check_every`` steps (a NaN or runaway speed stops the run with the world, step and
-particle named).
+Steps run as captured graphs (CUDA graphs on a GPU, Warp's replayed captures on a CPU:
+the same kernels in the same order, so the same trajectory as launching them one by
+one).  The host never touches particle data during a run, except to read the small flag
+array every ``check_every`` steps (a NaN or runaway speed stops the run with the world,
+step and particle named).  A neighbour list or grid bucket that overflows inside a graph
+halts its step kernels; the host then grows it, builds again from the previous list and
+goes on, as it does between launches.
 """
 
 from __future__ import annotations
@@ -98,6 +102,7 @@ class State:
         flags[kernels.FLAG_BAD_PARTICLE] = kernels.INT_MAX
         self.flags = wp.array(flags, dtype=int, device=device)
         self.rebuild = wp.ones(1, dtype=int, device=device)
+        self.builds = wp.zeros(1, dtype=int, device=device)  # neighbour lists built
         self.allocate_neighbors(capacity, device, V)
         if not model.clumped:
             # a sphere is its own body: it weighs and meets others with its own mass
@@ -128,8 +133,8 @@ class State:
     def allocate_neighbors(self, capacity: int, device, V, keep=None):
         """(Re)allocate the neighbour list (count, index, tangential history, bond flag)
         and its scratch copy for ``capacity`` neighbours per particle, keeping the list
-        ``keep`` = (count, index, hist, bond) numpy arrays of a smaller capacity if given
-        (slot-major, so it is a prefix)."""
+        ``keep`` = (count, index, hist, bond) numpy arrays of another capacity if given
+        (its counts must fit in ``capacity``)."""
         n = self.n
         self.capacity = capacity
         # slot k of particle i lives at k * slot_stride + i * particle_stride: slot-major
@@ -143,8 +148,10 @@ class State:
         self.nbr, self.scratch = make(), make()
         if keep is not None:  # re-lay the kept list out for the new capacity
             count, index, hist, bond = keep
-            old = self._slots(len(index) // n, wp.get_device(device).is_cuda)
-            new = self._slots(capacity, wp.get_device(device).is_cuda)[: old.shape[0]]
+            cuda = wp.get_device(device).is_cuda
+            kept = min(len(index) // n, capacity)
+            old = self._slots(len(index) // n, cuda)[:kept]
+            new = self._slots(capacity, cuda)[:kept]
             self.nbr[0].assign(count)
             for dst, src in ((self.nbr[1], index), (self.nbr[2], hist), (self.nbr[3], bond)):
                 full = dst.numpy()
@@ -170,7 +177,7 @@ class Control:
     initial ones), their schedules, and the device array the force kernel reads.
     :meth:`set_wall` changes a wall on the host; :meth:`upload` (which the solver calls
     before it steps) copies the changed slots into that array in place, so a captured
-    CUDA graph keeps reading the same array and stays valid."""
+    graph keeps reading the same array and stays valid."""
 
     KINDS = {"annulus": kernels.WALL_ANNULUS, "cylinder": kernels.WALL_CYLINDER,
              "cone": kernels.WALL_CONE, "rectangle": kernels.WALL_RECTANGLE}
@@ -292,7 +299,7 @@ class Control:
 
 class Solver:
     """The step of a Model (velocity Verlet with the composed force kernel, neighbour
-    list with skin, hashed grid, optional CUDA graphs): ``solver.step(state, control,
+    list with skin, hashed grid, captured graphs): ``solver.step(state, control,
     dt, n)``.
 
     Parameters: ``dt`` (default: :attr:`TimeStepLimits.default`, 0.2 Rayleigh times;
@@ -301,9 +308,9 @@ class Solver:
     ``precision`` "float32" (default) or "float64", ``max_speed`` [m/s] beyond which a
     particle counts as a runaway, ``impact_speed`` [m/s] for the contact-time check,
     ``check_every`` steps between the host's sanity checks, ``graph`` to capture steps in
-    CUDA graphs (default on CUDA devices).  The launches are recorded for one state and
-    one control at a time (recorded again when others are passed).
-    """
+    graphs (default; False launches each kernel from Python, as a reference).  The
+    launches are recorded for one state and one control at a time (recorded again when
+    others are passed)."""
 
     def __init__(self, model: Model, *, dt: float | None = None, skin: float | None = None,
                  device: str | None = None, precision: str = "float32",
@@ -358,11 +365,11 @@ class Solver:
         self._setup_parameters()
         self._setup_world_offsets()
         self._setup_grid(r_min, r_max)
-        self.use_graph = self.device.is_cuda if graph is None else bool(graph)
-        self._graph = None
+        self.use_graph = True if graph is None else bool(graph)
+        self._graphs = {}       # captured graphs by their number of steps
         self._bound = None
         self.graph_steps = 25
-        self.rebuilds = 0
+        self.resumed = 0        # graphs halted by a list overflow and resumed
 
     # ------------------------------------------------------------------ set-up
     def _setup_parameters(self):
@@ -434,7 +441,7 @@ class Solver:
         kern, dev = self.kern, self.device
         S = kern.scalar
         dt = S(self.dt)
-        self._graph = None
+        self._graphs = {}
         checks = [S(0.5 * self.skin), self.sink_lo, self.sink_hi, S(self.max_speed), dt,
                   state.step, state.removed_step, state.flags, state.rebuild]
         if self.model.clumped:
@@ -444,7 +451,7 @@ class Solver:
                 kern.clump_begin, self.model.n_bodies, device=dev, record_cmd=True,
                 inputs=[*bodies, state.body_inv_mass, state.body_inertia, state.body_active,
                         state.body_start, state.offsets, state.x, state.v, state.w, dt,
-                        state.step])
+                        state.step, state.flags])
             self._end = wp.launch(
                 kern.clump_end, self.model.n_bodies, device=dev, record_cmd=True,
                 inputs=[*bodies, state.body_mass, state.body_inertia, state.body_active,
@@ -456,7 +463,7 @@ class Solver:
                                     record_cmd=True,
                                     inputs=[state.x, state.v, state.w, state.f, state.t,
                                             state.inv_mass, state.inv_inertia, state.active,
-                                            dt, state.step])
+                                            dt, state.step, state.flags])
             self._end = wp.launch(kern.integrate_end, state.n, device=dev, record_cmd=True,
                                   inputs=[state.x, state.v, state.w, state.f, state.t,
                                           state.inv_mass, state.inv_inertia, state.active,
@@ -469,7 +476,7 @@ class Solver:
                     control.walls, self.wall_params, state.wall_hist, state.wall_bond,
                     self.model.n_walls, kern.vec(*self.model.gravity), dt,
                     wp.float64(self.dt), state.step, state.record, state.wall_force,
-                    state.wall_torque, state.f, state.t])
+                    state.wall_torque, state.f, state.t, state.flags])
         self._state = state
         self._bound = key
 
@@ -491,11 +498,16 @@ class Solver:
                           state.flags, state.rebuild])
 
     def _rebuild(self):
-        """Build the neighbour list, then copy it in place: kernels and copies only, so
-        that it also runs as a conditional node of a CUDA graph."""
-        self._build_neighbors(self._state)
-        for dst, src in zip(self._state.nbr, self._state.scratch):
-            wp.copy(dst, src)
+        """Build the neighbour list, then copy it in place unless it overflowed: kernels
+        only, so that it runs as a conditional node of a graph.  An overflow halts the
+        graph's step kernels (``kernels.halted``) until :meth:`step` grows the list."""
+        state = self._state
+        self._build_neighbors(state)
+        self._commit_neighbors(state)
+
+    def _commit_neighbors(self, state: State):
+        wp.launch(self.kern.commit_neighbors, state.nbr[1].shape[0], device=self.device,
+                  inputs=[*state.nbr, *state.scratch, state.flags, state.builds])
 
     def rebuild_neighbors(self, state: State):
         """Rebuild outside a graph; if the list or a grid bucket overflowed, grow it and
@@ -504,9 +516,7 @@ class Solver:
             self._build_neighbors(state)
             flags = state.flags.numpy()
             if not (flags[kernels.FLAG_OVERFLOW] or flags[kernels.FLAG_CELL_OVERFLOW]):
-                for dst, src in zip(state.nbr, state.scratch):
-                    wp.copy(dst, src)
-                self.rebuilds += 1
+                self._commit_neighbors(state)
                 return
             if max(state.capacity, self.bucket_size) >= 512:
                 raise SimulationError("neighbour list or grid cell overflow at 512 particles")
@@ -542,51 +552,68 @@ class Solver:
         n = int(n)
         if n < 0:
             raise ValueError(f"step count must be >= 0, got {n!r}")
-        done = 0
-        while done < n:
-            chunk = min(self.check_every, n - done)
+        clock = int(state.step.numpy()[0])
+        target = clock + n
+        while clock < target:
+            chunk = min(self.check_every, target - clock)
             if control.pending:     # stop at the next wall schedule change
-                now = int(state.step.numpy()[0])
-                control.apply_schedule(now, self.dt)
+                control.apply_schedule(clock, self.dt)
                 event = control.next_event_step(self.dt)
                 if event is not None:
-                    chunk = min(chunk, max(event - now, 1))
+                    chunk = min(chunk, max(event - clock, 1))
             self._advance(state, control, chunk)
-            done += chunk
-            self.check(state)
+            clock += chunk
+            flags = state.flags.numpy()
+            if flags[kernels.FLAG_OVERFLOW] or flags[kernels.FLAG_CELL_OVERFLOW]:
+                clock = self._resume_halted(state, control)
+                flags = state.flags.numpy()
+            self.check(state, flags)
         if control.pending:
-            control.apply_schedule(int(state.step.numpy()[0]), self.dt)
+            control.apply_schedule(clock, self.dt)
         wp.synchronize_device(self.device)
 
+    def _resume_halted(self, state: State, control: Control) -> int:
+        """After a build inside a graph overflowed (the step kernels then did nothing
+        more): grow the list or the grid, build again from the untouched previous list
+        and finish the halted step, as stepping without a graph would have.  Returns the
+        step reached."""
+        reached = int(state.step.numpy()[0])   # the halted step's first half is done
+        self.rebuild_neighbors(state)
+        self._bind(state, control)
+        self._forces.launch()
+        self._end.launch()
+        self.resumed += 1
+        return reached
+
     def _advance(self, state: State, control: Control, k: int):
-        """k steps: whole CUDA graphs of ``graph_steps`` steps, the rest eagerly."""
+        """k steps: whole graphs of ``graph_steps`` steps and one graph of the rest
+        (each step count captured once), or, without graphs, each kernel launched."""
         control.upload()
         self._bind(state, control)
-        rest = k
-        if self.use_graph:
-            full, rest = divmod(k, self.graph_steps)
-            if full and self._graph is None:
+        if not self.use_graph:
+            for _ in range(k):
+                self._one_step(state, control, False)
+            return
+        full, rest = divmod(k, self.graph_steps)
+        for count, times in ((self.graph_steps, full), (rest, 1)):
+            if count == 0 or times == 0:
+                continue
+            graph = self._graphs.get(count)
+            if graph is None:
                 if state.rebuild.numpy()[0]:
                     self.rebuild_neighbors(state)
                     self._bind(state, control)
                 with wp.ScopedCapture(device=self.device) as cap:
-                    for _ in range(self.graph_steps):
+                    for _ in range(count):
                         self._one_step(state, control, True)
-                self._graph = cap.graph
-            for _ in range(full):
-                wp.capture_launch(self._graph)
-        for _ in range(rest):
-            self._one_step(state, control, False)
+                graph = self._graphs[count] = cap.graph
+            for _ in range(times):
+                wp.capture_launch(graph)
 
-    def check(self, state: State):
-        """Raise SimulationError naming world, step and particle if the state went bad."""
-        flags = state.flags.numpy()
-        if flags[kernels.FLAG_OVERFLOW] or flags[kernels.FLAG_CELL_OVERFLOW]:
-            raise SimulationError(
-                f"neighbour list ({state.capacity} per particle) or grid cell "
-                f"({self.bucket_size}) overflow inside a CUDA graph "
-                f"before step {int(state.step.numpy()[0])}; rerun with graph=False to let "
-                f"the list grow")
+    def check(self, state: State, flags: np.ndarray | None = None):
+        """Raise SimulationError naming world, step and particle if the state went bad
+        (``flags``: the state's flags if already read)."""
+        flags = state.flags.numpy() if flags is None else flags
         bad = int(flags[kernels.FLAG_BAD_PARTICLE])
         if bad != kernels.INT_MAX:
             w = int(self.model.world[bad])
@@ -632,7 +659,8 @@ class Simulation:
 
     @property
     def rebuilds(self) -> int:
-        return self.solver.rebuilds
+        """How many times the neighbour list was built."""
+        return int(self.state.builds.numpy()[0])
 
     # ------------------------------------------------------------------ driving
     def step(self, n: int = 1):

@@ -182,18 +182,46 @@ def test_same_seed_same_result_and_history_survives_rebuilds():
     assert np.array_equal(c.positions(), a.positions())
 
 
-def test_neighbour_list_grows_without_changing_results():
-    a = _run_worlds([1], steps=300)
+def _bed_one(**kw):
     b = ModelBuilder()
     x, r = _bed(300, 1)
     b.add_world(x, r, material=MAT, law=ContactLaw(0.5, 0.4, 0.05, 1e4), walls=TUBE, box=TBOX)
-    sim = Simulation(b.finalize(), dt=1e-5, skin=0.2e-3)
+    return Simulation(b.finalize(), dt=1e-5, skin=0.2e-3, **kw), r
+
+
+def test_neighbour_list_grows_without_changing_results():
+    a = _run_worlds([1], steps=300, graph=False)
+    sim, r = _bed_one(graph=False)
     sim.state.allocate_neighbors(2, sim.device, sim.kern.vec)  # far too small
     sim.solver._setup_grid(float(r.min()), float(r.max()), bucket_size=2)
     sim.state.rebuild.fill_(1)
     sim.step(300)
     assert sim.state.capacity > 2 and sim.solver.bucket_size > 2
     assert np.array_equal(sim.positions(), a.positions())
+
+
+def test_graphs_give_the_launches_trajectory_and_survive_list_overflow():
+    """Captured graphs (the default, on a CPU too) replay the launches exactly; a list
+    or bucket that overflows inside one halts its steps, and the host grows it and goes
+    on from the step it stopped at, with the same trajectory."""
+    a = _run_worlds([1], graph=False)
+    assert np.array_equal(_run_worlds([1]).positions(), a.positions())
+    sim, r = _bed_one()
+    assert sim.solver.use_graph
+    sim.step(25)                # the list is built (outside the graph) and captured
+    # the list exactly as long as the longest now (the bed packs as it falls, so a
+    # build inside a graph overflows it) and the grid's buckets far too small
+    keep = [arr.numpy().copy() for arr in sim.state.nbr]
+    capacity = int(keep[0].max())
+    bucket = 2
+    sim.state.allocate_neighbors(capacity, sim.device, sim.kern.vec, keep)
+    sim.solver._setup_grid(float(r.min()), float(r.max()), bucket_size=bucket)
+    sim.solver._bound = None
+    sim.step(1475)
+    assert sim.solver.resumed >= 1
+    assert sim.state.capacity > capacity and sim.solver.bucket_size > bucket
+    assert np.array_equal(sim.positions(), a.positions())
+    assert np.array_equal(sim.spins(), a.spins())
 
 
 def test_history_zeroed_when_contact_opens():
