@@ -388,20 +388,24 @@ def _build(S):
                          hist: wp.array(dtype=V), bond: wp.array(dtype=int),
                          built_count: wp.array(dtype=int), built_index: wp.array(dtype=int),
                          built_hist: wp.array(dtype=V), built_bond: wp.array(dtype=int),
+                         slot_stride: int, particle_stride: int,
                          flags: wp.array(dtype=int), builds: wp.array(dtype=int)):
-        """Copy a freshly built neighbour list (one thread per slot) over the one in
-        use and count it, unless the build overflowed: the list in use and its
-        histories then stay, to be built again larger."""
-        k = wp.tid()
+        """Copy each particle's freshly built neighbours over its list in use (the slots
+        past its count are never read) and count the build, unless the build
+        overflowed: the list in use and its histories then stay, to be built again
+        larger."""
+        i = wp.tid()
         if halted(flags):
             return
-        if k == 0:
+        if i == 0:
             builds[0] = builds[0] + 1
-        if k < count.shape[0]:
-            count[k] = built_count[k]
-        index[k] = built_index[k]
-        hist[k] = built_hist[k]
-        bond[k] = built_bond[k]
+        c = built_count[i]
+        count[i] = c
+        for k in range(c):
+            slot = k * slot_stride + i * particle_stride
+            index[slot] = built_index[slot]
+            hist[slot] = built_hist[slot]
+            bond[slot] = built_bond[slot]
 
     @wp.kernel
     def build_neighbor_list(

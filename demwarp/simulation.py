@@ -506,8 +506,9 @@ class Solver:
         self._commit_neighbors(state)
 
     def _commit_neighbors(self, state: State):
-        wp.launch(self.kern.commit_neighbors, state.nbr[1].shape[0], device=self.device,
-                  inputs=[*state.nbr, *state.scratch, state.flags, state.builds])
+        wp.launch(self.kern.commit_neighbors, state.n, device=self.device,
+                  inputs=[*state.nbr, *state.scratch, *state.strides, state.flags,
+                          state.builds])
 
     def rebuild_neighbors(self, state: State):
         """Rebuild outside a graph; if the list or a grid bucket overflowed, grow it and
