@@ -365,7 +365,7 @@ class Solver:
         self._setup_parameters()
         self._setup_world_offsets()
         self._setup_grid(r_min, r_max)
-        self.use_graph = True if graph is None else bool(graph)
+        self.use_graph = graph is None or bool(graph)
         self._graphs = {}       # captured graphs by their number of steps
         self._bound = None
         self.graph_steps = 25

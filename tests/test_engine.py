@@ -151,13 +151,17 @@ TUBE = [Wall.plane([0, 0, 0], [0, 0, 1]), Wall.cylinder([0, 0, 0], [0, 0, 1], 0.
 TBOX = ([-0.01, -0.01, -0.005], [0.01, 0.01, 0.05])
 
 
-def _run_worlds(seeds, steps=1500, skin=0.2e-3, **kw):
+def _worlds(seeds, skin=0.2e-3, **kw):
     b = ModelBuilder()
     for s in seeds:
         x, r = _bed(300, s)
         b.add_world(x, r, material=MAT, law=ContactLaw(0.5, 0.3 + 0.1 * s, 0.05 * s, 1e4 * s),
                     walls=TUBE, box=TBOX)
-    sim = Simulation(b.finalize(), dt=1e-5, skin=skin, **kw)
+    return Simulation(b.finalize(), dt=1e-5, skin=skin, **kw)
+
+
+def _run_worlds(seeds, steps=1500, skin=0.2e-3, **kw):
+    sim = _worlds(seeds, skin, **kw)
     sim.step(steps)
     return sim
 
@@ -182,16 +186,10 @@ def test_same_seed_same_result_and_history_survives_rebuilds():
     assert np.array_equal(c.positions(), a.positions())
 
 
-def _bed_one(**kw):
-    b = ModelBuilder()
-    x, r = _bed(300, 1)
-    b.add_world(x, r, material=MAT, law=ContactLaw(0.5, 0.4, 0.05, 1e4), walls=TUBE, box=TBOX)
-    return Simulation(b.finalize(), dt=1e-5, skin=0.2e-3, **kw), r
-
-
 def test_neighbour_list_grows_without_changing_results():
     a = _run_worlds([1], steps=300, graph=False)
-    sim, r = _bed_one(graph=False)
+    sim = _worlds([1], graph=False)
+    r = sim.model.radius
     sim.state.allocate_neighbors(2, sim.device, sim.kern.vec)  # far too small
     sim.solver._setup_grid(float(r.min()), float(r.max()), bucket_size=2)
     sim.state.rebuild.fill_(1)
@@ -206,7 +204,8 @@ def test_graphs_give_the_launches_trajectory_and_survive_list_overflow():
     on from the step it stopped at, with the same trajectory."""
     a = _run_worlds([1], graph=False)
     assert np.array_equal(_run_worlds([1]).positions(), a.positions())
-    sim, r = _bed_one()
+    sim = _worlds([1])
+    r = sim.model.radius
     assert sim.solver.use_graph
     sim.step(25)                # the list is built (outside the graph) and captured
     # the list exactly as long as the longest now (the bed packs as it falls, so a
