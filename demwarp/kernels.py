@@ -9,6 +9,13 @@ forces acting on it from its own neighbour list, so no force sum uses atomics an
 result does not depend on thread order: the same input on the same device gives the
 same trajectory, and worlds run together give the same trajectories as worlds run alone.
 
+The step kernels (integration, forces, neighbour list) run one thread per entry of an
+``order`` array of particle (or body) indices: the particles of the worlds still
+running, in increasing order, then -1 entries that do nothing.  Thread 0 keeps the
+clock (and the build counter), so a launch always has one thread at least.  A retired
+world then costs nothing, and each particle's arithmetic is the same as with one
+thread per particle.
+
 Rigid clumps (:mod:`demwarp.clumps`) are bodies of member spheres: the force kernel
 works on the members (members of one body are never neighbours), ``clump_end`` sums each
 body's force and torque over its members in their fixed order, and ``clump_begin`` /
@@ -173,6 +180,7 @@ def _build(S):
 
     @wp.kernel
     def integrate_begin(
+        order: wp.array(dtype=int),
         x: wp.array(dtype=V), v: wp.array(dtype=V), w: wp.array(dtype=V),
         f: wp.array(dtype=V), t: wp.array(dtype=V),
         inv_mass: wp.array(dtype=S), inv_inertia: wp.array(dtype=S),
@@ -180,12 +188,13 @@ def _build(S):
         flags: wp.array(dtype=int),
     ):
         """Velocity Verlet, first half: kick by dt/2, drift by dt; advances the clock."""
-        i = wp.tid()
+        k = wp.tid()
         if halted(flags):
             return
-        if i == 0:
+        if k == 0:
             step[0] = step[0] + 1
-        if active[i] == 0:
+        i = order[k]
+        if i < 0 or active[i] == 0:
             return
         vh = v[i] + f[i] * (S(0.5) * dt * inv_mass[i])
         v[i] = vh
@@ -194,6 +203,7 @@ def _build(S):
 
     @wp.kernel
     def integrate_end(
+        order: wp.array(dtype=int),
         x: wp.array(dtype=V), v: wp.array(dtype=V), w: wp.array(dtype=V),
         f: wp.array(dtype=V), t: wp.array(dtype=V),
         inv_mass: wp.array(dtype=S), inv_inertia: wp.array(dtype=S),
@@ -205,8 +215,8 @@ def _build(S):
         rebuild: wp.array(dtype=int),
     ):
         """Velocity Verlet, second half kick; then sinks, sanity and skin checks."""
-        i = wp.tid()
-        if halted(flags) or active[i] == 0:
+        i = order[wp.tid()]
+        if halted(flags) or i < 0 or active[i] == 0:
             return
         vi = v[i] + f[i] * (S(0.5) * dt * inv_mass[i])
         wi = w[i] + t[i] * (S(0.5) * dt * inv_inertia[i])
@@ -256,6 +266,7 @@ def _build(S):
 
     @wp.kernel
     def clump_begin(
+        body_order: wp.array(dtype=int),
         body_x: wp.array(dtype=V), body_v: wp.array(dtype=V), body_q: wp.array(dtype=Q),
         body_l: wp.array(dtype=V), body_f: wp.array(dtype=V), body_t: wp.array(dtype=V),
         body_inv_mass: wp.array(dtype=S), body_inertia: wp.array(dtype=V),
@@ -266,12 +277,13 @@ def _build(S):
         """Rigid bodies, first half: kick the velocity and the angular momentum by dt/2,
         drift the centre by dt, rotate freely by dt; place the members (positions,
         velocities, spins).  Advances the clock."""
-        b = wp.tid()
+        k = wp.tid()
         if halted(flags):
             return
-        if b == 0:
+        if k == 0:
             step[0] = step[0] + 1
-        if body_active[b] == 0:
+        b = body_order[k]
+        if b < 0 or body_active[b] == 0:
             return
         vh = body_v[b] + body_f[b] * (S(0.5) * dt * body_inv_mass[b])
         lh = body_l[b] + body_t[b] * (S(0.5) * dt)
@@ -291,6 +303,7 @@ def _build(S):
 
     @wp.kernel
     def clump_end(
+        body_order: wp.array(dtype=int),
         body_x: wp.array(dtype=V), body_v: wp.array(dtype=V), body_q: wp.array(dtype=Q),
         body_l: wp.array(dtype=V), body_f: wp.array(dtype=V), body_t: wp.array(dtype=V),
         body_mass: wp.array(dtype=S), body_inertia: wp.array(dtype=V),
@@ -309,8 +322,8 @@ def _build(S):
         moments about the centre), summed over the members in their fixed order; kick by
         dt/2; the members' velocities and spins; sinks (a body whose centre leaves the
         box is removed whole), sanity and skin checks on the members."""
-        b = wp.tid()
-        if halted(flags) or body_active[b] == 0:
+        b = body_order[wp.tid()]
+        if halted(flags) or b < 0 or body_active[b] == 0:
             return
         xb = body_x[b]
         m = body_mass[b]
@@ -347,11 +360,13 @@ def _build(S):
 
     # ------------------------------------------------------------------ neighbour list
     @wp.kernel
-    def pack_positions(x: wp.array(dtype=V), world: wp.array(dtype=int),
-                       world_offset: wp.array(dtype=wp.vec3),
+    def pack_positions(order: wp.array(dtype=int), x: wp.array(dtype=V),
+                       world: wp.array(dtype=int), world_offset: wp.array(dtype=wp.vec3),
                        packed: wp.array(dtype=wp.vec3)):
         """Grid positions: each world shifted to its own place in space."""
-        i = wp.tid()
+        i = order[wp.tid()]
+        if i < 0:
+            return
         p = x[i]
         packed[i] = wp.vec3(float(p[0]), float(p[1]), float(p[2])) + world_offset[world[i]]
 
@@ -367,14 +382,15 @@ def _build(S):
         return (h * 1274126177) & mask
 
     @wp.kernel
-    def bin_particles(packed: wp.array(dtype=wp.vec3), active: wp.array(dtype=int),
+    def bin_particles(order: wp.array(dtype=int), packed: wp.array(dtype=wp.vec3),
+                      active: wp.array(dtype=int),
                       inv_cell: float, mask: int, bucket_size: int,
                       bucket_count: wp.array(dtype=int), bucket_items: wp.array(dtype=int),
                       flags: wp.array(dtype=int)):
         """Put each particle in the bucket of its grid cell (a hashed uniform grid whose
         cells are at least one interaction range wide)."""
-        i = wp.tid()
-        if active[i] == 0:
+        i = order[wp.tid()]
+        if i < 0 or active[i] == 0:
             return
         b = cell_bucket(grid_cell(packed[i], inv_cell), mask)
         s = wp.atomic_add(bucket_count, b, 1)
@@ -384,7 +400,8 @@ def _build(S):
             flags[FLAG_CELL_OVERFLOW] = 1
 
     @wp.kernel
-    def commit_neighbors(count: wp.array(dtype=int), index: wp.array(dtype=int),
+    def commit_neighbors(order: wp.array(dtype=int),
+                         count: wp.array(dtype=int), index: wp.array(dtype=int),
                          hist: wp.array(dtype=V), bond: wp.array(dtype=int),
                          built_count: wp.array(dtype=int), built_index: wp.array(dtype=int),
                          built_hist: wp.array(dtype=V), built_bond: wp.array(dtype=int),
@@ -394,11 +411,13 @@ def _build(S):
         past its count are never read) and count the build, unless the build
         overflowed: the list in use and its histories then stay, to be built again
         larger."""
-        i = wp.tid()
         if halted(flags):
             return
-        if i == 0:
+        if wp.tid() == 0:
             builds[0] = builds[0] + 1
+        i = order[wp.tid()]
+        if i < 0:
+            return
         c = built_count[i]
         count[i] = c
         for k in range(c):
@@ -409,6 +428,7 @@ def _build(S):
 
     @wp.kernel
     def build_neighbor_list(
+        order: wp.array(dtype=int),
         packed: wp.array(dtype=wp.vec3), inv_cell: float, mask: int, bucket_size: int,
         bucket_count: wp.array(dtype=int), bucket_items: wp.array(dtype=int),
         x: wp.array(dtype=V), radius: wp.array(dtype=S), world: wp.array(dtype=int),
@@ -425,10 +445,12 @@ def _build(S):
         tension) over from the previous list; clears the rebuild request.  Members of
         the same rigid body (``body``, each sphere its own otherwise) are not
         neighbours."""
-        i = wp.tid()
-        base = i * particle_stride
-        if i == 0:
+        if wp.tid() == 0:
             rebuild[0] = 0
+        i = order[wp.tid()]
+        if i < 0:
+            return
+        base = i * particle_stride
         x_ref[i] = x[i]
         if active[i] == 0:
             new_count[i] = 0
@@ -483,6 +505,20 @@ def _build(S):
             new_bond[a * slot_stride + base] = bond
         new_count[i] = cnt
 
+    @wp.kernel
+    def retire(retired: wp.array(dtype=int), world: wp.array(dtype=int),
+               active: wp.array(dtype=int), f: wp.array(dtype=V), t: wp.array(dtype=V),
+               count: wp.array(dtype=int)):
+        """Take the particles of the worlds flagged in ``retired`` out of the simulation:
+        inactive, with no force, torque or neighbours (what the step kernels would leave
+        a particle made inactive), kept where they are."""
+        i = wp.tid()
+        if retired[world[i]] != 0:
+            active[i] = 0
+            f[i] = V()
+            t[i] = V()
+            count[i] = 0
+
     # ------------------------------------------------------------------ read-outs
     @wp.kernel
     def world_kinetic_energy(start: wp.array(dtype=int), v: wp.array(dtype=V),
@@ -515,7 +551,7 @@ def _build(S):
 
     return SimpleNamespace(
         scalar=S, vec=V, quat=Q, Wall=Wall, wall_origin=wall_origin,
-        world_kinetic_energy=world_kinetic_energy,
+        world_kinetic_energy=world_kinetic_energy, retire=retire,
         clump_begin=clump_begin, clump_end=clump_end,
         wall_closest_point=wall_closest_point, integrate_begin=integrate_begin,
         integrate_end=integrate_end, pack_positions=pack_positions,
@@ -604,6 +640,7 @@ def contact_kernel(precision: str, selection: dict):
         x: wp.array(dtype=V), v: wp.array(dtype=V), w: wp.array(dtype=V),
         radius: wp.array(dtype=S), mass: wp.array(dtype=S), contact_mass: wp.array(dtype=S),
         world: wp.array(dtype=int), active: wp.array(dtype=int),
+        order: wp.array(dtype=int),
         nbr_count: wp.array(dtype=int), nbr_index: wp.array(dtype=int),
         nbr_hist: wp.array(dtype=V), nbr_bond: wp.array(dtype=int),
         slot_stride: int, particle_stride: int,
@@ -614,9 +651,9 @@ def contact_kernel(precision: str, selection: dict):
         record: wp.array(dtype=int), wall_force: wp.array(dtype=wp.vec3d), wall_torque: wp.array(dtype=wp.vec3d),
         f: wp.array(dtype=V), t: wp.array(dtype=V), flags: wp.array(dtype=int),
     ):
-        i = wp.tid()
+        i = order[wp.tid()]
         n_total = x.shape[0]
-        if halted(flags):
+        if halted(flags) or i < 0:
             return
         if active[i] == 0:
             f[i] = V()

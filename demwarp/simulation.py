@@ -104,6 +104,11 @@ class State:
         self.rebuild = wp.ones(1, dtype=int, device=device)
         self.builds = wp.zeros(1, dtype=int, device=device)  # neighbour lists built
         self.allocate_neighbors(capacity, device, V)
+        # the particles the step kernels visit (those of the running worlds, then -1
+        # entries) and how many threads they launch: ``Solver.retire_worlds`` shrinks it
+        self.running = np.ones(model.n_worlds, dtype=bool)
+        self.order = arr(np.arange(n), int)
+        self.launch = n
         if not model.clumped:
             # a sphere is its own body: it weighs and meets others with its own mass
             self.body_of = arr(np.arange(n), int)
@@ -126,6 +131,8 @@ class State:
         self.body_inv_mass = arr(1.0 / model.body_mass, S)
         self.body_inertia = arr(model.body_inertia, V)
         self.body_active = wp.ones(nb, dtype=int, device=device)
+        self.body_order = arr(np.arange(nb), int)
+        self.body_launch = nb
         self.body_start = arr(model.body_start, int)
         self.body_world = arr(model.body_world, int)
         self.offsets = arr(model.member_offsets, V)
@@ -435,7 +442,7 @@ class Solver:
     # ------------------------------------------------------------------ stepping
     def _bind(self, state: State, control: Control):
         """Record the launches for ``state`` and ``control`` (once per pair)."""
-        key = (id(state), id(control), state.capacity, id(state.nbr[1]))
+        key = (id(state), id(control), state.capacity, id(state.nbr[1]), state.launch)
         if self._bound == key:
             return
         kern, dev = self.kern, self.device
@@ -448,31 +455,32 @@ class Solver:
             bodies = [state.body_x, state.body_v, state.body_q, state.body_l, state.body_f,
                       state.body_t]
             self._begin = wp.launch(
-                kern.clump_begin, self.model.n_bodies, device=dev, record_cmd=True,
-                inputs=[*bodies, state.body_inv_mass, state.body_inertia, state.body_active,
+                kern.clump_begin, state.body_launch, device=dev, record_cmd=True,
+                inputs=[state.body_order, *bodies, state.body_inv_mass, state.body_inertia, state.body_active,
                         state.body_start, state.offsets, state.x, state.v, state.w, dt,
                         state.step, state.flags])
             self._end = wp.launch(
-                kern.clump_end, self.model.n_bodies, device=dev, record_cmd=True,
-                inputs=[*bodies, state.body_mass, state.body_inertia, state.body_active,
+                kern.clump_end, state.body_launch, device=dev, record_cmd=True,
+                inputs=[state.body_order, *bodies, state.body_mass, state.body_inertia, state.body_active,
                         state.body_start, state.body_world, state.x, state.v, state.w,
                         state.f, state.t, state.active, kern.vec(*self.model.gravity),
                         state.x_ref, *checks])
         else:
-            self._begin = wp.launch(kern.integrate_begin, state.n, device=dev,
+            self._begin = wp.launch(kern.integrate_begin, state.launch, device=dev,
                                     record_cmd=True,
-                                    inputs=[state.x, state.v, state.w, state.f, state.t,
+                                    inputs=[state.order, state.x, state.v, state.w, state.f, state.t,
                                             state.inv_mass, state.inv_inertia, state.active,
                                             dt, state.step, state.flags])
-            self._end = wp.launch(kern.integrate_end, state.n, device=dev, record_cmd=True,
-                                  inputs=[state.x, state.v, state.w, state.f, state.t,
+            self._end = wp.launch(kern.integrate_end, state.launch, device=dev,
+                                  record_cmd=True,
+                                  inputs=[state.order, state.x, state.v, state.w, state.f, state.t,
                                           state.inv_mass, state.inv_inertia, state.active,
                                           state.world, state.x_ref, *checks])
         self._forces = wp.launch(
-            self.force_kernel, state.n, device=dev, record_cmd=True,
+            self.force_kernel, state.launch, device=dev, record_cmd=True,
             inputs=[state.x, state.v, state.w, state.radius, state.weight_mass,
                     state.contact_mass, state.world,
-                    state.active, *state.nbr, *state.strides, self.pair_params,
+                    state.active, state.order, *state.nbr, *state.strides, self.pair_params,
                     control.walls, self.wall_params, state.wall_hist, state.wall_bond,
                     self.model.n_walls, kern.vec(*self.model.gravity), dt,
                     wp.float64(self.dt), state.step, state.record, state.wall_force,
@@ -483,15 +491,15 @@ class Solver:
     def _build_neighbors(self, state: State):
         """Bin the particles and build the neighbour list into the scratch buffers."""
         kern, dev = self.kern, self.device
-        wp.launch(kern.pack_positions, state.n, device=dev,
-                  inputs=[state.x, state.world, self.world_offset, state.packed])
+        wp.launch(kern.pack_positions, state.launch, device=dev,
+                  inputs=[state.order, state.x, state.world, self.world_offset, state.packed])
         self.bucket_count.zero_()
         grid = [self.inv_cell, self.bucket_mask, self.bucket_size, self.bucket_count,
                 self.bucket_items]
-        wp.launch(kern.bin_particles, state.n, device=dev,
-                  inputs=[state.packed, state.active, *grid[:3], *grid[3:], state.flags])
-        wp.launch(kern.build_neighbor_list, state.n, device=dev,
-                  inputs=[state.packed, *grid, state.x, state.radius, state.world,
+        wp.launch(kern.bin_particles, state.launch, device=dev,
+                  inputs=[state.order, state.packed, state.active, *grid[:3], *grid[3:], state.flags])
+        wp.launch(kern.build_neighbor_list, state.launch, device=dev,
+                  inputs=[state.order, state.packed, *grid, state.x, state.radius, state.world,
                           state.body_of, state.active, kern.scalar(self.skin + self.reach),
                           state.capacity,
                           *state.strides, *state.nbr, *state.scratch, state.x_ref,
@@ -506,9 +514,9 @@ class Solver:
         self._commit_neighbors(state)
 
     def _commit_neighbors(self, state: State):
-        wp.launch(self.kern.commit_neighbors, state.n, device=self.device,
-                  inputs=[*state.nbr, *state.scratch, *state.strides, state.flags,
-                          state.builds])
+        wp.launch(self.kern.commit_neighbors, state.launch, device=self.device,
+                  inputs=[state.order, *state.nbr, *state.scratch, *state.strides,
+                          state.flags, state.builds])
 
     def rebuild_neighbors(self, state: State):
         """Rebuild outside a graph; if the list or a grid bucket overflowed, grow it and
@@ -611,6 +619,49 @@ class Solver:
             for _ in range(times):
                 wp.capture_launch(graph)
 
+    def retire_worlds(self, state: State, worlds):
+        """Stop simulating ``worlds`` (indices) of ``state``: their particles (and bodies)
+        become inactive where they are, and the step kernels stop visiting them.  The
+        kernels run over the particles of the running worlds (``state.order``); when
+        those have fallen to half of the threads launched, the launches are recorded
+        again for fewer (the graphs are captured anew), so that a batch whose worlds
+        finish at different times costs what its running worlds do."""
+        m = self.model
+        worlds = np.unique(np.asarray(worlds, dtype=np.int64).ravel())
+        if worlds.size == 0:
+            return
+        if worlds.min() < 0 or worlds.max() >= m.n_worlds:
+            raise ValueError(f"worlds to retire must be in 0..{m.n_worlds - 1}, got "
+                             f"{worlds.tolist()}")
+        state.running[worlds] = False
+        retired = wp.array((~state.running).astype(np.int32), dtype=int, device=self.device)
+        wp.launch(self.kern.retire, state.n, device=self.device,
+                  inputs=[retired, state.world, state.active, state.f, state.t,
+                          state.nbr[0]])
+        running = np.flatnonzero(state.running)
+        spheres = [np.arange(m.world_start[w], m.world_start[w + 1]) for w in running]
+        state.launch = self._relaid(state.order, spheres, state.launch)
+        if m.clumped:
+            body_active = state.body_active.numpy()
+            for w in worlds:
+                body_active[m.world_body_start[w]:m.world_body_start[w + 1]] = 0
+            state.body_active.assign(body_active)
+            bodies = [np.arange(m.world_body_start[w], m.world_body_start[w + 1])
+                      for w in running]
+            state.body_launch = self._relaid(state.body_order, bodies, state.body_launch)
+
+    @staticmethod
+    def _relaid(order: wp.array, runs: list, launch: int) -> int:
+        """Write the indices ``runs`` (ascending) into ``order``, -1 after them; returns
+        the number of threads to launch: ``launch`` kept while they fill half of it."""
+        keep = np.concatenate(runs) if runs else np.zeros(0, dtype=np.int64)
+        if 2 * len(keep) <= launch:
+            launch = max(len(keep), 1)
+        table = np.full(order.shape[0], -1, dtype=np.int32)
+        table[:len(keep)] = keep
+        order.assign(table)
+        return launch
+
     def check(self, state: State, flags: np.ndarray | None = None):
         """Raise SimulationError naming world, step and particle if the state went bad
         (``flags``: the state's flags if already read)."""
@@ -681,19 +732,7 @@ class Simulation:
         those still running; the other worlds are unaffected. Read a world before
         retiring it (its particles then read as inactive, and it has no kinetic energy);
         what its sink removed stays readable (:meth:`removed`)."""
-        m = self.model
-        worlds = [int(w) for w in np.atleast_1d(worlds)]
-        if not worlds:
-            return
-        active = self.state.active.numpy()
-        for w in worlds:
-            active[m.world_slice(w)] = 0
-        self.state.active.assign(active)
-        if m.clumped:
-            body_active = self.state.body_active.numpy()
-            for w in worlds:
-                body_active[m.world_body_start[w]:m.world_body_start[w + 1]] = 0
-            self.state.body_active.assign(body_active)
+        self.solver.retire_worlds(self.state, worlds)
 
     def wall_origin(self, world: int, k: int) -> np.ndarray:
         """Current position of wall slot k's origin in ``world``."""

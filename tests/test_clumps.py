@@ -265,6 +265,15 @@ def test_clump_worlds_are_deterministic_and_independent_of_the_batch():
     pair = clump_bed(shape, 40, 3, duration=0.05, worlds=2)
     assert np.array_equal(pair.positions(0), alone.positions(0))
     assert pair.bodies(1)["positions"].shape == (40, 3)
+    # the second world retired half-way: the first runs on as alone, the second stays
+    half = clump_bed(shape, 40, 3, duration=0.0, worlds=2)
+    half.step(alone.steps // 2)
+    kept = half.bodies(1)["positions"].copy()
+    half.retire_worlds([1])
+    assert half.state.body_launch == 40 and half.state.launch == half.model.n_particles // 2
+    half.step(alone.steps - alone.steps // 2)
+    assert np.array_equal(half.positions(0), alone.positions(0))
+    assert np.array_equal(half.bodies(1)["positions"], kept)
 
 
 # ----------------------------------------------------------------------------- twins

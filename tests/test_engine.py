@@ -175,6 +175,40 @@ def test_batched_worlds_equal_worlds_alone_exactly():
     assert together.contact_counts().mean() > 1.0
 
 
+@pytest.mark.parametrize("graph", [True, False])
+def test_retired_worlds_leave_the_launches_and_the_others_run_as_before(graph):
+    """Retiring worlds takes their spheres out of the step kernels' launches (once they
+    are half of it, the launches are recorded again for fewer threads); the running
+    worlds' trajectories stay bitwise those of the batch with nothing retired, and the
+    retired ones stay where they were, with no force and no contacts."""
+    full = _run_worlds([0, 1, 2, 3], steps=900, graph=graph)
+    sim = _worlds([0, 1, 2, 3], graph=graph)
+    n = sim.model.n_particles
+    sim.step(300)
+    sim.retire_worlds([0])
+    assert sim.state.launch == n          # 3/4 running: the same launch, one -1 in 4
+    order = sim.state.order.numpy()
+    assert order[:900].tolist() == list(range(300, n)) and (order[900:] == -1).all()
+    sim.step(300)
+    kept = sim.positions(2).copy()
+    sim.retire_worlds(np.array([2, 0]))
+    assert sim.state.launch == 600        # half running: launched again for 600 threads
+    assert sim.state.order.numpy()[:600].tolist() == [*range(300, 600), *range(900, 1200)]
+    sim.step(300)
+    for w in (1, 3):
+        assert np.array_equal(sim.positions(w), full.positions(w))
+        assert np.array_equal(sim.spins(w), full.spins(w))
+    assert np.array_equal(sim.positions(2), kept)
+    assert not sim.active(2).any() and not sim.forces(2).any()
+    assert sim.contact_counts(2).sum() == 0 and sim.kinetic_energy()[[0, 2]].tolist() == [0, 0]
+    sim.retire_worlds([1, 3])             # none left: one thread still keeps the clock
+    assert sim.state.launch == 1
+    sim.step(30)
+    assert sim.steps == 930
+    with pytest.raises(ValueError, match="worlds to retire must be in 0..3, got"):
+        sim.retire_worlds([4])
+
+
 def test_same_seed_same_result_and_history_survives_rebuilds():
     a = _run_worlds([2])
     b = _run_worlds([2])
