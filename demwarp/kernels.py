@@ -10,11 +10,11 @@ result does not depend on thread order: the same input on the same device gives 
 same trajectory, and worlds run together give the same trajectories as worlds run alone.
 
 The step kernels (integration, forces, neighbour list) run one thread per entry of an
-``order`` array of particle (or body) indices: the particles of the worlds still
-running, in increasing order, then -1 entries that do nothing.  Thread 0 keeps the
-clock (and the build counter), so a launch always has one thread at least.  A retired
-world then costs nothing, and each particle's arithmetic is the same as with one
-thread per particle.
+``order`` array of particle (or body) indices in increasing order, then -1 entries
+that do nothing: every particle at first; once retired worlds are half of it, only the
+running worlds' (``Solver.retire_worlds``).  Thread 0 keeps the clock (and the build
+counter), so a launch always has one thread at least.  Each particle's arithmetic is
+the same as with one thread per particle, so the trajectories are too.
 
 Rigid clumps (:mod:`demwarp.clumps`) are bodies of member spheres: the force kernel
 works on the members (members of one body are never neighbours), ``clump_end`` sums each

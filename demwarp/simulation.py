@@ -104,8 +104,8 @@ class State:
         self.rebuild = wp.ones(1, dtype=int, device=device)
         self.builds = wp.zeros(1, dtype=int, device=device)  # neighbour lists built
         self.allocate_neighbors(capacity, device, V)
-        # the particles the step kernels visit (those of the running worlds, then -1
-        # entries) and how many threads they launch: ``Solver.retire_worlds`` shrinks it
+        # the worlds still simulated, the particles the step kernels visit (then -1
+        # entries) and how many threads they launch (``Solver.retire_worlds``)
         self.running = np.ones(model.n_worlds, dtype=bool)
         self.order = arr(np.arange(n), int)
         self.launch = n
@@ -621,11 +621,11 @@ class Solver:
 
     def retire_worlds(self, state: State, worlds):
         """Stop simulating ``worlds`` (indices) of ``state``: their particles (and bodies)
-        become inactive where they are, and the step kernels stop visiting them.  The
-        kernels run over the particles of the running worlds (``state.order``); when
-        those have fallen to half of the threads launched, the launches are recorded
-        again for fewer (the graphs are captured anew), so that a batch whose worlds
-        finish at different times costs what its running worlds do."""
+        become inactive where they are.  The step kernels run over ``state.order``;
+        once the running worlds' particles fill half of its threads or less, the table
+        is laid out again with only theirs and the launches are recorded for that many
+        threads (the graphs are captured anew), so that a batch whose worlds finish at
+        different times costs about what its running worlds do."""
         m = self.model
         worlds = np.unique(np.asarray(worlds, dtype=np.int64).ravel())
         if worlds.size == 0:
@@ -638,29 +638,29 @@ class Solver:
         wp.launch(self.kern.retire, state.n, device=self.device,
                   inputs=[retired, state.world, state.active, state.f, state.t,
                           state.nbr[0]])
-        running = np.flatnonzero(state.running)
-        spheres = [np.arange(m.world_start[w], m.world_start[w + 1]) for w in running]
-        state.launch = self._relaid(state.order, spheres, state.launch)
+        state.launch = self._relaid(state.order, state.running[m.world], state.launch)
         if m.clumped:
             body_active = state.body_active.numpy()
             for w in worlds:
                 body_active[m.world_body_start[w]:m.world_body_start[w + 1]] = 0
             state.body_active.assign(body_active)
-            bodies = [np.arange(m.world_body_start[w], m.world_body_start[w + 1])
-                      for w in running]
-            state.body_launch = self._relaid(state.body_order, bodies, state.body_launch)
+            state.body_launch = self._relaid(state.body_order, state.running[m.body_world],
+                                             state.body_launch)
 
     @staticmethod
-    def _relaid(order: wp.array, runs: list, launch: int) -> int:
-        """Write the indices ``runs`` (ascending) into ``order``, -1 after them; returns
-        the number of threads to launch: ``launch`` kept while they fill half of it."""
-        keep = np.concatenate(runs) if runs else np.zeros(0, dtype=np.int64)
-        if 2 * len(keep) <= launch:
-            launch = max(len(keep), 1)
+    def _relaid(order: wp.array, running: np.ndarray, launch: int) -> int:
+        """The number of threads to launch over ``order`` for the particles (or bodies)
+        flagged ``running``: ``launch`` while they fill more than half of it (the table
+        stays; a retired entry's thread finds its particle inactive), else as many as
+        run (at least one), with the table rewritten: their indices in increasing
+        order, then -1."""
+        keep = np.flatnonzero(running)
+        if 2 * len(keep) > launch:
+            return launch
         table = np.full(order.shape[0], -1, dtype=np.int32)
         table[:len(keep)] = keep
         order.assign(table)
-        return launch
+        return max(len(keep), 1)
 
     def check(self, state: State, flags: np.ndarray | None = None):
         """Raise SimulationError naming world, step and particle if the state went bad

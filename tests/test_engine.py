@@ -186,14 +186,15 @@ def test_retired_worlds_leave_the_launches_and_the_others_run_as_before(graph):
     n = sim.model.n_particles
     sim.step(300)
     sim.retire_worlds([0])
-    assert sim.state.launch == n          # 3/4 running: the same launch, one -1 in 4
-    order = sim.state.order.numpy()
-    assert order[:900].tolist() == list(range(300, n)) and (order[900:] == -1).all()
+    assert sim.state.launch == n          # 3/4 running: the same launch and table
+    assert sim.state.order.numpy().tolist() == list(range(n))
     sim.step(300)
     kept = sim.positions(2).copy()
     sim.retire_worlds(np.array([2, 0]))
     assert sim.state.launch == 600        # half running: launched again for 600 threads
-    assert sim.state.order.numpy()[:600].tolist() == [*range(300, 600), *range(900, 1200)]
+    order = sim.state.order.numpy()
+    assert order[:600].tolist() == [*range(300, 600), *range(900, 1200)]
+    assert (order[600:] == -1).all()
     sim.step(300)
     for w in (1, 3):
         assert np.array_equal(sim.positions(w), full.positions(w))
