@@ -456,6 +456,30 @@ def test_flow_rate_tube_emptied():
     assert measure.mass_flow_rate(t, m)["clogged"] is True
 
 
+@pytest.mark.parametrize("segments, noise, step", [
+    ([(0.4, 0.020)], 2e-5, 0.0), ([(0.3, 0.010), (1.1, 0.0)], 1e-5, 0.0),
+    ([(0.2, 0.015), (1.0, 0.0), (1.6, 0.015)], 0.0, 2e-5), ([(0.5, 0.03)], 0.0, 3e-4),
+    ([(0.3, 0.0004), (1.0, 0.0)], 0.0, 0.0), ([], 0.0, 0.0), ([(0.1, 0.01)], 3e-3, 0.0)])
+def test_steadiest_window_is_that_of_fitting_each_in_turn(segments, noise, step):
+    """The screen of every window at once picks the window (and its fit) that fitting
+    each window in order would: steady, clogged, restarting, quantised (whole
+    particles), trickling, empty and noisy records."""
+    t, m = record(segments, noise=noise)
+    if step:
+        m = np.floor(m / step) * step
+    w, eps = 0.5, 1e-9 * 4.0
+    ends = np.searchsorted(t, t + w + eps, side="right")
+    floor = (1e-12 * max(float(np.ptp(m)), 1e-300)) ** 2
+    best = (-np.inf, 0.0, -1, -1)
+    for i in range(t.size):
+        if t[ends[i] - 1] < t[i] + w - eps:
+            break
+        fit = measure._window_fit(t, m, i, int(ends[i]), floor) if ends[i] - i >= 3 else None
+        if fit is not None and fit[0] > best[0]:
+            best = (fit[0], fit[1], i, int(ends[i]))
+    assert measure._steadiest_window(t, m, w, eps) == best
+
+
 def test_flow_rate_bad_input():
     t, m = record([(0.3, 0.01)])
     with pytest.raises(ValueError, match="mass"):

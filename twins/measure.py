@@ -1011,6 +1011,58 @@ def heap_angles(heaps, n_views=16, base_diameter=0.040, px_per_m=20000.0,
 # --------------------------------------------------------------------------- GranuFlow
 
 
+def _window_fit(tt, m, i: int, j: int, floor: float):
+    """(correlation, slope) of the linear fit of m on t over samples i..j-1, or None if
+    the mass does not rise there (or barely moves: below ``floor`` per sample)."""
+    tw = tt[i:j] - tt[i:j].mean()
+    mw = m[i:j] - m[i:j].mean()
+    stt, smm, stm = tw @ tw, mw @ mw, tw @ mw
+    if stm <= 0 or smm <= floor * (j - i):
+        return None
+    return stm / math.sqrt(stt * smm), stm / stt
+
+
+def _steadiest_window(tt, m, w: float, eps: float):
+    """(r, slope, i, j) of the window of ``w`` s starting at a sample (samples i..j-1) of
+    the highest correlation with a rising mass, the first of equals; (-inf, 0, -1, -1)
+    if none.  The correlations of every window are screened at once (as masked rows);
+    those within 1e-9 of the best, or near a threshold, are then fitted one by one, in
+    order, as :func:`_window_fit` does, so the choice is that of fitting each in turn
+    (``eps``: the tolerance on times)."""
+    ends = np.searchsorted(tt, tt + w + eps, side="right")
+    floor = (1e-12 * max(float(np.ptp(m)), 1e-300)) ** 2
+    short = np.flatnonzero(tt[ends - 1] < tt + w - eps)
+    n_win = int(short[0]) if short.size else tt.size   # windows that fit in the record
+    starts = np.arange(n_win)
+    length = ends[:n_win] - starts
+    best = (-np.inf, 0.0, -1, -1)
+    if n_win == 0:
+        return best
+    cols = np.arange(int(length.max()))
+    inside = cols[None, :] < length[:, None]
+    idx = np.minimum(starts[:, None] + cols[None, :], tt.size - 1)
+    tw = np.where(inside, tt[idx], 0.0)
+    mw = np.where(inside, m[idx], 0.0)
+    tw = np.where(inside, tw - (tw.sum(1) / length)[:, None], 0.0)
+    mw = np.where(inside, mw - (mw.sum(1) / length)[:, None], 0.0)
+    stt, smm, stm = (tw * tw).sum(1), (mw * mw).sum(1), (tw * mw).sum(1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        rr = np.where((length >= 3) & (stm > 0) & (smm > floor * length),
+                      stm / np.sqrt(stt * smm), -np.inf)
+    near_threshold = (length >= 3) & ((np.abs(stm) <= 1e-9 * np.sqrt(stt * smm))
+                                      | (np.abs(smm - floor * length) <= 1e-6 * smm))
+    top = rr.max()
+    if not np.isfinite(top) or top < 0.5:   # nothing clearly steady: fit each in turn
+        check = np.flatnonzero(length >= 3)
+    else:
+        check = np.flatnonzero((rr >= top - 1e-9) | near_threshold)
+    for i in check:
+        fit = _window_fit(tt, m, int(i), int(ends[i]), floor)
+        if fit is not None and fit[0] > best[0]:
+            best = (fit[0], fit[1], int(i), int(ends[i]))
+    return best
+
+
 def mass_flow_rate(t, mass, window=0.5, min_mass=1e-3, r_min=0.98, stop_fraction=0.05,
                    fill_mass=None, empty_fraction=0.75) -> dict:
     """Mass flow rate through the orifice from a record of discharged mass.
@@ -1071,26 +1123,8 @@ def mass_flow_rate(t, mass, window=0.5, min_mass=1e-3, r_min=0.98, stop_fraction
         "discharged_mass_kg": discharged, "reason": "",
     }
 
-    # steadiest window
     eps = 1e-9 * max(w, span)
-    ends = np.searchsorted(tt, tt + w + eps, side="right")
-    mscale = max(float(np.ptp(m)), 1e-300)
-    best = (-np.inf, 0.0, -1, -1)
-    for i in range(tt.size):
-        j = ends[i]
-        if tt[j - 1] < tt[i] + w - eps:
-            break
-        if j - i < 3:
-            continue
-        tw = tt[i:j] - tt[i:j].mean()
-        mw = m[i:j] - m[i:j].mean()
-        stt, smm, stm = tw @ tw, mw @ mw, tw @ mw
-        if stm <= 0 or smm <= (1e-12 * mscale) ** 2 * (j - i):
-            continue
-        rr = stm / math.sqrt(stt * smm)
-        if rr > best[0]:
-            best = (rr, stm / stt, i, j)
-    r_best, rate, i0, j0 = best
+    r_best, rate, i0, j0 = _steadiest_window(tt, m, w, eps)
 
     if discharged < min_mass or discharged <= 0:
         out["reason"] = f"no flow: {discharged:.3g} kg discharged, less than min_mass {min_mass:.3g} kg"
