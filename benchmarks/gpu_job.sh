@@ -46,7 +46,7 @@ fi
 [ "${1:-}" = run ] || { echo "usage: gpu_job.sh prepare | run BUDGET_S TASK..." >&2; exit 2; }
 shift
 START=$(date +%s); BUDGET=$1; shift
-export PYTHONPATH=/root/site:$PWD WARP_CACHE_PATH=/root/wcache
+export PYTHONPATH=/root/site:$PWD WARP_CACHE_PATH=/root/wcache PYTHONUNBUFFERED=1
 mkdir -p /root/runs/logs
 if [ -f .gpuout/runs.tgz ] && [ ! -f /root/runs/.restored ]; then
   tar -xzf .gpuout/runs.tgz -C /root && touch /root/runs/.restored
