@@ -10,11 +10,12 @@ result does not depend on thread order: the same input on the same device gives 
 same trajectory, and worlds run together give the same trajectories as worlds run alone.
 
 The step kernels (integration, forces, neighbour list) run one thread per entry of an
-``order`` array of particle (or body) indices in increasing order, then -1 entries
-that do nothing: every particle at first; once retired worlds are half of it, only the
-running worlds' (``Solver.retire_worlds``).  Thread 0 keeps the clock (and the build
-counter), so a launch always has one thread at least.  Each particle's arithmetic is
-the same as with one thread per particle, so the trajectories are too.
+``order`` table of particle (or body) indices in increasing order, then -1 entries
+that do nothing: empty (every particle, thread k for particle k) until retired worlds
+fill much of the launch, then only the running worlds' (``Solver.retire_worlds``).
+Thread 0 keeps the clock (and the build counter), so a launch always has one thread at
+least.  Each particle's arithmetic is the same as with one thread per particle, so the
+trajectories are too.
 
 Rigid clumps (:mod:`demwarp.clumps`) are bodies of member spheres: the force kernel
 works on the members (members of one body are never neighbours), ``clump_end`` sums each
@@ -58,6 +59,15 @@ N_FLAGS = 4
 
 _CACHE: dict = {}
 _CONTACT_CACHE: dict = {}
+
+
+@wp.func
+def visited(order: wp.array(dtype=int), k: int):
+    """The particle (or body) of thread k: k itself while ``order`` is empty (every
+    particle, in order), else ``order[k]`` (-1: none)."""
+    if order.shape[0] == 0:
+        return k
+    return order[k]
 
 
 @wp.func
@@ -193,7 +203,7 @@ def _build(S):
             return
         if k == 0:
             step[0] = step[0] + 1
-        i = order[k]
+        i = visited(order, k)
         if i < 0 or active[i] == 0:
             return
         vh = v[i] + f[i] * (S(0.5) * dt * inv_mass[i])
@@ -215,7 +225,7 @@ def _build(S):
         rebuild: wp.array(dtype=int),
     ):
         """Velocity Verlet, second half kick; then sinks, sanity and skin checks."""
-        i = order[wp.tid()]
+        i = visited(order, wp.tid())
         if halted(flags) or i < 0 or active[i] == 0:
             return
         vi = v[i] + f[i] * (S(0.5) * dt * inv_mass[i])
@@ -282,7 +292,7 @@ def _build(S):
             return
         if k == 0:
             step[0] = step[0] + 1
-        b = body_order[k]
+        b = visited(body_order, k)
         if b < 0 or body_active[b] == 0:
             return
         vh = body_v[b] + body_f[b] * (S(0.5) * dt * body_inv_mass[b])
@@ -322,7 +332,7 @@ def _build(S):
         moments about the centre), summed over the members in their fixed order; kick by
         dt/2; the members' velocities and spins; sinks (a body whose centre leaves the
         box is removed whole), sanity and skin checks on the members."""
-        b = body_order[wp.tid()]
+        b = visited(body_order, wp.tid())
         if halted(flags) or b < 0 or body_active[b] == 0:
             return
         xb = body_x[b]
@@ -364,7 +374,7 @@ def _build(S):
                        world: wp.array(dtype=int), world_offset: wp.array(dtype=wp.vec3),
                        packed: wp.array(dtype=wp.vec3)):
         """Grid positions: each world shifted to its own place in space."""
-        i = order[wp.tid()]
+        i = visited(order, wp.tid())
         if i < 0:
             return
         p = x[i]
@@ -389,7 +399,7 @@ def _build(S):
                       flags: wp.array(dtype=int)):
         """Put each particle in the bucket of its grid cell (a hashed uniform grid whose
         cells are at least one interaction range wide)."""
-        i = order[wp.tid()]
+        i = visited(order, wp.tid())
         if i < 0 or active[i] == 0:
             return
         b = cell_bucket(grid_cell(packed[i], inv_cell), mask)
@@ -415,7 +425,7 @@ def _build(S):
             return
         if wp.tid() == 0:
             builds[0] = builds[0] + 1
-        i = order[wp.tid()]
+        i = visited(order, wp.tid())
         if i < 0:
             return
         c = built_count[i]
@@ -447,7 +457,7 @@ def _build(S):
         neighbours."""
         if wp.tid() == 0:
             rebuild[0] = 0
-        i = order[wp.tid()]
+        i = visited(order, wp.tid())
         if i < 0:
             return
         base = i * particle_stride
@@ -651,7 +661,7 @@ def contact_kernel(precision: str, selection: dict):
         record: wp.array(dtype=int), wall_force: wp.array(dtype=wp.vec3d), wall_torque: wp.array(dtype=wp.vec3d),
         f: wp.array(dtype=V), t: wp.array(dtype=V), flags: wp.array(dtype=int),
     ):
-        i = order[wp.tid()]
+        i = visited(order, wp.tid())
         n_total = x.shape[0]
         if halted(flags) or i < 0:
             return

@@ -104,10 +104,11 @@ class State:
         self.rebuild = wp.ones(1, dtype=int, device=device)
         self.builds = wp.zeros(1, dtype=int, device=device)  # neighbour lists built
         self.allocate_neighbors(capacity, device, V)
-        # the worlds still simulated, the particles the step kernels visit (then -1
-        # entries) and how many threads they launch (``Solver.retire_worlds``)
+        # the worlds still simulated, the particles the step kernels visit (empty: all;
+        # else their indices, then -1) and how many threads they launch
+        # (``Solver.retire_worlds``)
         self.running = np.ones(model.n_worlds, dtype=bool)
-        self.order = arr(np.arange(n), int)
+        self.order = wp.zeros(0, dtype=int, device=device)
         self.launch = n
         if not model.clumped:
             # a sphere is its own body: it weighs and meets others with its own mass
@@ -131,7 +132,7 @@ class State:
         self.body_inv_mass = arr(1.0 / model.body_mass, S)
         self.body_inertia = arr(model.body_inertia, V)
         self.body_active = wp.ones(nb, dtype=int, device=device)
-        self.body_order = arr(np.arange(nb), int)
+        self.body_order = wp.zeros(0, dtype=int, device=device)
         self.body_launch = nb
         self.body_start = arr(model.body_start, int)
         self.body_world = arr(model.body_world, int)
@@ -315,14 +316,18 @@ class Solver:
     ``precision`` "float32" (default) or "float64", ``max_speed`` [m/s] beyond which a
     particle counts as a runaway, ``impact_speed`` [m/s] for the contact-time check,
     ``check_every`` steps between the host's sanity checks, ``graph`` to capture steps in
-    graphs (default; False launches each kernel from Python, as a reference).  The
+    graphs (default; False launches each kernel from Python, as a reference),
+    ``relaunch_idle``: how many threads the step kernels may spend on the particles of
+    retired worlds before they are launched again for the running ones only (default
+    2**18: recording and capturing anew costs more than a few idle threads save).  The
     launches are recorded for one state and one control at a time (recorded again when
     others are passed)."""
 
     def __init__(self, model: Model, *, dt: float | None = None, skin: float | None = None,
                  device: str | None = None, precision: str = "float32",
                  max_speed: float = 50.0, impact_speed: float = 1.0,
-                 check_every: int = 200, graph: bool | None = None):
+                 check_every: int = 200, graph: bool | None = None,
+                 relaunch_idle: int = 1 << 18):
         self.model = model
         self.device = resolve_device(device)
         self.kern = kernels.kernels_for(precision)
@@ -353,6 +358,9 @@ class Solver:
             raise ValueError(f"check_every must be >= 1, got {check_every!r}")
         self.max_speed = float(max_speed)
         self.check_every = int(check_every)
+        if int(relaunch_idle) < 0:
+            raise ValueError(f"relaunch_idle must be >= 0 threads, got {relaunch_idle!r}")
+        self.relaunch_idle = int(relaunch_idle)
         self.r_max = r_max
         # interaction range beyond contact (a cohesion sub-model with a reach, as a
         # fraction of R*): pairs that close to within it are in the neighbour list;
@@ -442,7 +450,8 @@ class Solver:
     # ------------------------------------------------------------------ stepping
     def _bind(self, state: State, control: Control):
         """Record the launches for ``state`` and ``control`` (once per pair)."""
-        key = (id(state), id(control), state.capacity, id(state.nbr[1]), state.launch)
+        key = (id(state), id(control), state.capacity, id(state.nbr[1]), id(state.order),
+               state.launch)
         if self._bound == key:
             return
         kern, dev = self.kern, self.device
@@ -621,11 +630,11 @@ class Solver:
 
     def retire_worlds(self, state: State, worlds):
         """Stop simulating ``worlds`` (indices) of ``state``: their particles (and bodies)
-        become inactive where they are.  The step kernels run over ``state.order``;
-        once the running worlds' particles fill half of its threads or less, the table
-        is laid out again with only theirs and the launches are recorded for that many
-        threads (the graphs are captured anew), so that a batch whose worlds finish at
-        different times costs about what its running worlds do."""
+        become inactive where they are.  The step kernels run one thread per particle
+        of ``state.order`` (at first all of them).  Once at least half of those threads,
+        and at least ``relaunch_idle`` of them, would find their particle retired, the
+        table is laid out again with the running worlds' particles only, and the
+        launches are recorded for that many threads (the graphs captured anew)."""
         m = self.model
         worlds = np.unique(np.asarray(worlds, dtype=np.int64).ravel())
         if worlds.size == 0:
@@ -638,29 +647,29 @@ class Solver:
         wp.launch(self.kern.retire, state.n, device=self.device,
                   inputs=[retired, state.world, state.active, state.f, state.t,
                           state.nbr[0]])
-        state.launch = self._relaid(state.order, state.running[m.world], state.launch)
+        state.order, state.launch = self._relaid(state.order, state.running[m.world],
+                                                 state.launch)
         if m.clumped:
             body_active = state.body_active.numpy()
             for w in worlds:
                 body_active[m.world_body_start[w]:m.world_body_start[w + 1]] = 0
             state.body_active.assign(body_active)
-            state.body_launch = self._relaid(state.body_order, state.running[m.body_world],
-                                             state.body_launch)
+            state.body_order, state.body_launch = self._relaid(
+                state.body_order, state.running[m.body_world], state.body_launch)
 
-    @staticmethod
-    def _relaid(order: wp.array, running: np.ndarray, launch: int) -> int:
-        """The number of threads to launch over ``order`` for the particles (or bodies)
-        flagged ``running``: ``launch`` while they fill more than half of it (the table
-        stays; a retired entry's thread finds its particle inactive), else as many as
-        run (at least one), with the table rewritten: their indices in increasing
-        order, then -1."""
+    def _relaid(self, order: wp.array, running: np.ndarray, launch: int):
+        """(table, threads) to launch for the particles (or bodies) flagged ``running``:
+        ``order`` and ``launch`` kept while the idle threads are fewer than half of the
+        launch or than ``relaunch_idle`` (a retired entry's thread finds its particle
+        inactive), else a new table of the running indices in increasing order, then
+        -1, and as many threads as run (at least one)."""
         keep = np.flatnonzero(running)
-        if 2 * len(keep) > launch:
-            return launch
-        table = np.full(order.shape[0], -1, dtype=np.int32)
+        idle = launch - len(keep)
+        if 2 * idle < launch or idle < self.relaunch_idle:
+            return order, launch
+        table = np.full(len(running), -1, dtype=np.int32)
         table[:len(keep)] = keep
-        order.assign(table)
-        return max(len(keep), 1)
+        return wp.array(table, dtype=int, device=self.device), max(len(keep), 1)
 
     def check(self, state: State, flags: np.ndarray | None = None):
         """Raise SimulationError naming world, step and particle if the state went bad

@@ -269,6 +269,7 @@ def test_clump_worlds_are_deterministic_and_independent_of_the_batch():
     half = clump_bed(shape, 40, 3, duration=0.0, worlds=2)
     half.step(alone.steps // 2)
     kept = half.bodies(1)["positions"].copy()
+    half.solver.relaunch_idle = 0         # relaunch even for these few idle threads
     half.retire_worlds([1])
     assert half.state.body_launch == 40 and half.state.launch == half.model.n_particles // 2
     half.step(alone.steps - alone.steps // 2)

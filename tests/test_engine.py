@@ -177,17 +177,18 @@ def test_batched_worlds_equal_worlds_alone_exactly():
 
 @pytest.mark.parametrize("graph", [True, False])
 def test_retired_worlds_leave_the_launches_and_the_others_run_as_before(graph):
-    """Retiring worlds takes their spheres out of the step kernels' launches (once they
-    are half of it, the launches are recorded again for fewer threads); the running
-    worlds' trajectories stay bitwise those of the batch with nothing retired, and the
-    retired ones stay where they were, with no force and no contacts."""
+    """Retiring worlds takes their spheres out of the step kernels' launches once they
+    are half of it (and ``relaunch_idle`` threads: none here), with the launches
+    recorded again for fewer threads; the running worlds' trajectories stay bitwise
+    those of the batch with nothing retired, and the retired ones stay where they
+    were, with no force and no contacts."""
     full = _run_worlds([0, 1, 2, 3], steps=900, graph=graph)
-    sim = _worlds([0, 1, 2, 3], graph=graph)
+    sim = _worlds([0, 1, 2, 3], graph=graph, relaunch_idle=0)
     n = sim.model.n_particles
     sim.step(300)
     sim.retire_worlds([0])
-    assert sim.state.launch == n          # 3/4 running: the same launch and table
-    assert sim.state.order.numpy().tolist() == list(range(n))
+    # 3/4 running: one thread per particle as before (the table stays empty)
+    assert sim.state.launch == n and sim.state.order.shape[0] == 0
     sim.step(300)
     kept = sim.positions(2).copy()
     sim.retire_worlds(np.array([2, 0]))
@@ -208,6 +209,11 @@ def test_retired_worlds_leave_the_launches_and_the_others_run_as_before(graph):
     assert sim.steps == 930
     with pytest.raises(ValueError, match="worlds to retire must be in 0..3, got"):
         sim.retire_worlds([4])
+    # by default a batch this small keeps its launch: 600 idle threads cost less than
+    # recording and capturing again
+    small = _worlds([0, 1], graph=graph)
+    small.retire_worlds([0])
+    assert small.state.launch == small.model.n_particles and small.state.order.shape[0] == 0
 
 
 def test_same_seed_same_result_and_history_survives_rebuilds():
