@@ -195,55 +195,57 @@ class Control:
         self.kern = kern
         self.device = device
         self.world_walls = [list(w.walls) for w in model.worlds]
-        self.structs = [self._struct(walls[k] if k < len(walls) else None, 0)
-                        for walls in self.world_walls for k in range(model.n_walls)]
-        if not self.structs:
-            self.structs = [self._struct(None, 0)]
-        self.walls = wp.array(self.structs, dtype=kern.Wall, device=device)
+        # the kernel's Wall struct of every slot, as a numpy table on the host: its
+        # vectors at the kernels' precision, its scalars as given (rounded on upload)
+        self.device_dtype = np.dtype(kern.Wall.numpy_dtype())
+        fields = self.device_dtype.fields
+        self.table = np.zeros(max(model.n_worlds * model.n_walls, 1), dtype=[
+            (name, np.float64 if fields[name][0].kind == "f" else fields[name][0])
+            for name in self.device_dtype.names])
+        self.table["axis"] = (0.0, 0.0, 1.0)     # empty slots (kind WALL_NONE)
+        for w, walls in enumerate(self.world_walls):
+            for k, wall in enumerate(walls):
+                self._write(w * model.n_walls + k, wall, 0)
+        self.walls = wp.array(self.table.astype(self.device_dtype), dtype=kern.Wall,
+                              device=device)
         self.changed: set[int] = set()   # slots set on the host since the last upload
         # pending schedule entries: (time, world, slot, Motion), earliest first
         self.pending = sorted(((m.time, w, k, m) for w, walls in enumerate(self.world_walls)
                                for k, wall in enumerate(walls) for m in wall.schedule),
                               key=lambda e: (e[0], e[1], e[2]))
 
-    def _struct(self, wall, step0: int):
-        """The kernel's Wall struct of ``wall`` (None: an empty slot) from step ``step0``."""
-        S, V = self.kern.scalar, self.kern.vec
-        s = self.kern.Wall()
-        if wall is None:
-            s.kind = kernels.WALL_NONE
-            s.axis = V(0.0, 0.0, 1.0)
-            return s
-        s.kind = self.KINDS[wall.kind]
-        s.origin = V(*[float(c) for c in wall.origin])
-        s.axis = V(*[float(c) for c in wall.axis])
-        s.radius = S(wall.radius)
-        s.inner = S(wall.inner_radius)
-        s.length = S(wall.length)
-        s.top_radius = S(wall.top_radius)
-        tangent = wall.tangent if wall.tangent is not None else np.array([1.0, 0.0, 0.0])
-        s.tangent = V(*[float(c) for c in tangent])
-        s.half_width = S(wall.half_width)
-        s.half_height = S(wall.half_height)
-        s.velocity = V(*[float(c) for c in wall.velocity])
-        s.omega = S(wall.omega)
-        s.step0 = int(step0)
-        return s
+    def _write(self, slot: int, wall, step0: int):
+        """Slot ``slot`` of the table: the kernel's Wall struct of ``wall`` from step
+        ``step0`` (each field rounded to the kernels' precision)."""
+        row = self.table[slot]
+        row["kind"] = self.KINDS[wall.kind]
+        row["origin"] = wall.origin
+        row["axis"] = wall.axis
+        row["radius"] = wall.radius
+        row["inner"] = wall.inner_radius
+        row["length"] = wall.length
+        row["top_radius"] = wall.top_radius
+        row["tangent"] = wall.tangent if wall.tangent is not None else (1.0, 0.0, 0.0)
+        row["half_width"] = wall.half_width
+        row["half_height"] = wall.half_height
+        row["velocity"] = wall.velocity
+        row["omega"] = wall.omega
+        row["step0"] = int(step0)
 
     def wall_origin(self, world: int, k: int, step: int, dt: float) -> np.ndarray:
         """Position of wall slot k's origin in ``world`` at ``step``."""
-        s = self.structs[world * self.model.n_walls + k]
-        origin = np.array([s.origin[0], s.origin[1], s.origin[2]], dtype=float)
-        velocity = np.array([s.velocity[0], s.velocity[1], s.velocity[2]], dtype=float)
-        return origin + velocity * (step - s.step0) * dt
+        s = self.table[world * self.model.n_walls + k]
+        origin = s["origin"].astype(float)
+        velocity = s["velocity"].astype(float)
+        return origin + velocity * (step - int(s["step0"])) * dt
 
     def wall_tangent(self, world: int, k: int, step: int, dt: float) -> np.ndarray | None:
         """Wall slot k's tangent at ``step`` (a rectangle turns with its spin)."""
         wall = self.world_walls[world][k]
         if wall.tangent is None:
             return None
-        s = self.structs[world * self.model.n_walls + k]
-        angle = float(s.omega) * (step - s.step0) * dt
+        s = self.table[world * self.model.n_walls + k]
+        angle = float(s["omega"]) * (step - int(s["step0"])) * dt
         return (wall.tangent * math.cos(angle)
                 + np.cross(wall.axis, wall.tangent) * math.sin(angle))
 
@@ -271,7 +273,7 @@ class Control:
             if radius is not None:
                 changes["radius"] = float(radius)
             walls[k] = walls[k].moved(**changes)
-            self.structs[w * self.model.n_walls + k] = self._struct(walls[k], step)
+            self._write(w * self.model.n_walls + k, walls[k], step)
             self.changed.add(w * self.model.n_walls + k)
 
     def upload(self):
@@ -282,7 +284,7 @@ class Control:
             return
         slots = sorted(self.changed)
         self.changed.clear()
-        src = wp.array([self.structs[i] for i in slots], dtype=self.kern.Wall,
+        src = wp.array(self.table[slots].astype(self.device_dtype), dtype=self.kern.Wall,
                        device=self.device)
         start = 0
         for j in range(1, len(slots) + 1):

@@ -239,6 +239,23 @@ def test_loose_gas_inside_and_apart():
     assert gap.min() > 0
 
 
+def test_loose_gas_is_made_once_per_seed_and_leaves_the_generator_as_making_it_would():
+    """A batch's samples on one seed share their gas (kept, not made again); a kept gas
+    and the generator's state after it are those of making it afresh."""
+    sizes = drum.PRESETS["tiny"].sizes
+    fresh = np.random.default_rng(7)
+    d = sizes.sample(drum.pour_count(sizes), fresh)
+    made = drum._relaxed_gas(d, fresh, drum.DRUM_DIAMETER_M, drum.DRUM_DEPTH_M, 0.02, 2000)
+    after = fresh.uniform(size=3)
+    for _ in range(2):      # the first call may make it, the second is the kept one
+        rng = np.random.default_rng(7)
+        x = drum.loose_gas(sizes.sample(drum.pour_count(sizes), rng), rng)
+        assert np.array_equal(x, made) and np.array_equal(rng.uniform(size=3), after)
+    x[0] = 1.0              # a caller's copy: the kept gas is untouched
+    rng = np.random.default_rng(7)
+    assert np.array_equal(drum.loose_gas(sizes.sample(drum.pour_count(sizes), rng), rng), made)
+
+
 def test_rotation_sense_and_tilt():
     hull, front, back = drum.drum_walls(30.0)
     # surface velocity of the hull at the left-most point (x = -R): upwards (+z)

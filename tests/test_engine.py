@@ -341,7 +341,7 @@ def test_translating_wall_lifts_and_stops():
 
 def test_wall_changes_reach_the_device_slot_by_slot():
     """Control.upload copies only the changed slots (runs of neighbours); the device
-    array then equals the host's structs, and the other slots are untouched."""
+    array then equals the host's table, and the other slots are untouched."""
     b = ModelBuilder(gravity=(0, 0, 0))
     for _ in range(5):
         b.add_world([[0, 0, 0.01]], [R], material=MAT, law=ContactLaw(), box=BOX,
@@ -354,7 +354,7 @@ def test_wall_changes_reach_the_device_slot_by_slot():
     assert control.walls.numpy().tobytes() == before.tobytes()     # not yet on the device
     control.upload()
     after = control.walls.numpy()
-    host = wp.array(control.structs, dtype=solver.kern.Wall, device=solver.device).numpy()
+    host = control.table.astype(control.device_dtype)
     assert after.tobytes() == host.tobytes()
     assert np.flatnonzero(after["velocity"][:, 2]).tolist() == [1, 2, 3, 8]
     assert after["velocity"][[1, 2, 3, 8], 2].tolist() == pytest.approx([0.01, 0.02, 0.02, 0.05])

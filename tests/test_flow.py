@@ -132,6 +132,40 @@ def test_cli_json_one_orifice_no_fit(tmp_path, capsys, cli_json, batch):
               f"{wall:.1f} s with the outputs")
 
 
+def test_surface_probe_on_the_device_equals_the_host_surface_height():
+    """The flow's surface probe (cell tops by atomic maxima on the device, one thread
+    per sphere) gives each world's :func:`common.surface_height` of its active spheres
+    above the plate, to round-off, and exact counts; a retired world reads as empty, and
+    a reading is not changed by the next (on a CPU, Warp's ``numpy()`` is a view: the
+    flow's quiet-orifice test once compared each count with itself there)."""
+    from demwarp.materials import ContactLaw, Material
+    from demwarp.model import ModelBuilder
+    from demwarp.simulation import Simulation
+
+    rng = np.random.default_rng(5)
+    b = ModelBuilder(gravity=(0, 0, 0))
+    worlds = []
+    for n in (40, 25, 60):
+        x = rng.uniform([-0.03, -0.03, -0.005], [0.03, 0.03, 0.05], (n, 3))
+        r = rng.uniform(0.5e-3, 1e-3, n)
+        b.add_world(x, r, material=Material(1e7, 0.3, 1500.0), law=ContactLaw(),
+                    box=([-0.1, -0.1, -0.1], [0.1, 0.1, 0.1]))
+        worlds.append((x, r))
+    sim = Simulation(b.finalize(), dt=1e-6)
+    probe = common.SurfaceProbe(sim, tube_radius=flow.TUBE_RADIUS, cell=2e-3)
+    h, count = probe.read()
+    for w, (x, r) in enumerate(worlds):
+        above = x[:, 2] > 0
+        host = common.surface_height(x[above].astype(np.float32), r[above],
+                                     tube_radius=flow.TUBE_RADIUS, cell=2e-3)
+        assert h[w] == pytest.approx(host, rel=1e-12, abs=1e-15)
+        assert count[w] == len(x)
+    sim.retire_worlds([1])
+    h2, count2 = probe.read()
+    assert count2.tolist() == [40, 0, 60] and h2[1] == 0.0
+    assert count.tolist() == [40, 25, 60] and h[1] > 0.0
+
+
 def test_sliding_plate_opens_the_orifice():
     p = flow.get_preset("tiny").with_(opening="slide", slide_speed=0.25, record_s=0.45)
     rec = flow.run_flow({}, p, 0, orifices=[24.0], device="cpu")

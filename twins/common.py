@@ -661,57 +661,68 @@ def surface_height(positions, radii, *, tube_radius: float, cell: float,
 
 @wp.kernel
 def _cell_tops(x: wp.array(dtype=Any), radius: wp.array(dtype=wp.float64),
-               active: wp.array(dtype=int), world_start: wp.array(dtype=int),
+               active: wp.array(dtype=int), world: wp.array(dtype=int),
                cell: wp.float64, m: int, top: wp.array2d(dtype=wp.float64),
                count: wp.array(dtype=int)):
-    # one thread per world, over its own particles in order: no atomics
-    w = wp.tid()
+    # one thread per particle: a maximum and a count, whatever the order of the threads
+    p = wp.tid()
+    if active[p] == 0:
+        return
+    w = world[p]
+    wp.atomic_add(count, w, 1)
+    z = wp.float64(x[p][2])
+    if z <= wp.float64(0.0):
+        return
+    ix = int(wp.floor(wp.float64(x[p][0]) / cell)) + m
+    iy = int(wp.floor(wp.float64(x[p][1]) / cell)) + m
     side = 2 * m
-    for c in range(side * side):
-        top[w, c] = wp.float64(0.0)
-    n = int(0)
-    for p in range(world_start[w], world_start[w + 1]):
-        if active[p] == 0:
-            continue
-        n += 1
-        z = wp.float64(x[p][2])
-        if z <= wp.float64(0.0):
-            continue
-        ix = int(wp.floor(wp.float64(x[p][0]) / cell)) + m
-        iy = int(wp.floor(wp.float64(x[p][1]) / cell)) + m
-        if ix >= 0 and ix < side and iy >= 0 and iy < side:
-            h = z + radius[p]
-            if h > top[w, ix * side + iy]:
-                top[w, ix * side + iy] = h
-    count[w] = n
+    if ix >= 0 and ix < side and iy >= 0 and iy < side:
+        wp.atomic_max(top, w, ix * side + iy, z + radius[p])
+
+
+@wp.kernel
+def _mean_tops(top: wp.array2d(dtype=wp.float64), inside: wp.array(dtype=int),
+               height: wp.array(dtype=wp.float64)):
+    # one thread per world, its cells inside the tube in order
+    w = wp.tid()
+    total = wp.float64(0.0)
+    for k in range(inside.shape[0]):
+        total += top[w, inside[k]]
+    height[w] = total / wp.float64(inside.shape[0])
 
 
 class SurfaceProbe:
     """:func:`surface_height` of every world's bed (its active spheres above z = 0, in a
     tube on the world's axis) and its count of active particles, for all worlds of a
-    :class:`demwarp.simulation.Simulation` at once: the cells' tops are found on the
-    simulation's device, only they come back (the same values as the host function's)."""
+    :class:`demwarp.simulation.Simulation` at once, on the simulation's device: only the
+    heights and counts come back (the heights equal the host function's to round-off:
+    the mean over the cells is summed in another order)."""
 
     def __init__(self, sim, *, tube_radius: float, cell: float):
         self.sim = sim
         nw = sim.model.n_worlds
-        self.m, self.inside = _tube_cells(tube_radius, cell)
+        self.m, inside = _tube_cells(tube_radius, cell)
         self.cell = float(cell)
         dev = sim.device
         self._radius = wp.array(np.asarray(sim.model.radius, np.float64), dtype=wp.float64,
                                 device=dev)
-        self._start = wp.array(np.asarray(sim.model.world_start, np.int32), dtype=int,
-                               device=dev)
+        self._inside = wp.array(np.flatnonzero(inside).astype(np.int32), dtype=int, device=dev)
         self._top = wp.zeros((nw, (2 * self.m) ** 2), dtype=wp.float64, device=dev)
+        self._height = wp.zeros(nw, dtype=wp.float64, device=dev)
         self._count = wp.zeros(nw, dtype=int, device=dev)
 
     def read(self) -> tuple[np.ndarray, np.ndarray]:
         """(surface height of each world [m], active particles of each world)."""
-        st = self.sim.state
-        wp.launch(_cell_tops, dim=self.sim.model.n_worlds, device=self.sim.device,
-                  inputs=[st.x, self._radius, st.active, self._start, wp.float64(self.cell),
+        st, dev = self.sim.state, self.sim.device
+        self._top.zero_()
+        self._count.zero_()
+        wp.launch(_cell_tops, dim=st.n, device=dev,
+                  inputs=[st.x, self._radius, st.active, st.world, wp.float64(self.cell),
                           self.m, self._top, self._count])
-        return self._top.numpy()[:, self.inside].mean(axis=1), self._count.numpy()
+        wp.launch(_mean_tops, dim=self.sim.model.n_worlds, device=dev,
+                  inputs=[self._top, self._inside, self._height])
+        # copies: on a CPU ``numpy()`` is a view of the array, which the next read fills
+        return self._height.numpy().copy(), self._count.numpy().copy()
 
 
 # ----------------------------------------------------------------------------------

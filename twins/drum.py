@@ -259,16 +259,38 @@ def pour_count(sizes: SizeDistribution, volume: float = FILL_VOLUME_M3,
     return int(math.ceil(POUR_PACKING * (volume + extra) / sizes.mean_volume()))
 
 
+_GASES: dict = {}
+"""The last gases made, by their inputs and the generator's state (:func:`loose_gas`)."""
+
+
 def loose_gas(diameters, rng: np.random.Generator, *, diameter: float = DRUM_DIAMETER_M,
               depth: float = DRUM_DEPTH_M, gap: float = 0.02, max_iter: int = 2000):
     """Seeded random positions (n x 3) of spheres of the given diameters anywhere inside
     the drum, none overlapping another or a wall: uniform random centres, then overlapping
     pairs are pushed apart (half the overlap each, along the line of centres) and centres
     pulled back inside the walls, until no two spheres enlarged by ``gap`` (relative)
-    overlap by more than half that gap. The loose start of the pour."""
+    overlap by more than half that gap. The loose start of the pour.
+
+    The gas is a function of the inputs and of ``rng``'s state, so the last 64 are kept:
+    the samples of a batch that share a seed and a size distribution (a study's, on
+    common random numbers) get the same gas, and ``rng`` is left in the state the
+    making of it would have left it in."""
+    d = np.asarray(diameters, float)
+    key = (d.tobytes(), repr(rng.bit_generator.state), diameter, depth, gap, max_iter)
+    if key not in _GASES:
+        p = _relaxed_gas(d, rng, diameter, depth, gap, max_iter)
+        if len(_GASES) >= 64:
+            _GASES.pop(next(iter(_GASES)))
+        _GASES[key] = (p, rng.bit_generator.state)
+    p, state = _GASES[key]
+    rng.bit_generator.state = state
+    return p.copy()
+
+
+def _relaxed_gas(d: np.ndarray, rng: np.random.Generator, diameter: float, depth: float,
+                 gap: float, max_iter: int) -> np.ndarray:
     from scipy.spatial import cKDTree
 
-    d = np.asarray(diameters, float)
     n = d.size
     r = 0.5 * d * (1.0 + gap)
     room = 0.5 * diameter - r

@@ -1223,6 +1223,10 @@ def _beverloo_1d(D, W, flowing, g, weighting):
     def model(x, C, Dmin):
         return C * sg * np.clip(x - Dmin, 0.0, None) ** 2.5
 
+    def jacobian(x, C, Dmin):   # analytic: half the model evaluations of finite differences
+        u = np.clip(x - Dmin, 0.0, None)
+        return np.stack([sg * u**2.5, -2.5 * C * sg * u**1.5], axis=1)
+
     s, i = np.polyfit(Df, Wf**0.4, 1)
     dmin0 = -i / s if s > 0 else 0.0
     dmin0 = min(dmin0, 0.9 * Df.min())
@@ -1231,7 +1235,7 @@ def _beverloo_1d(D, W, flowing, g, weighting):
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            popt, pcov = curve_fit(model, Df, Wf, p0=[c0, dmin0], sigma=sigma,
+            popt, pcov = curve_fit(model, Df, Wf, p0=[c0, dmin0], sigma=sigma, jac=jacobian,
                                    bounds=([0.0, -np.inf], [np.inf, Df.min()]), max_nfev=10000)
     except (RuntimeError, ValueError) as exc:
         res["reason"] = f"fit failed: {exc}"
