@@ -216,7 +216,7 @@ class Control:
 
     def _write(self, slot: int, wall, step0: int):
         """Slot ``slot`` of the table: the kernel's Wall struct of ``wall`` from step
-        ``step0`` (each field rounded to the kernels' precision)."""
+        ``step0``."""
         row = self.table[slot]
         row["kind"] = self.KINDS[wall.kind]
         row["origin"] = wall.origin
@@ -467,26 +467,24 @@ class Solver:
                       state.body_t]
             self._begin = wp.launch(
                 kern.clump_begin, state.body_launch, device=dev, record_cmd=True,
-                inputs=[state.body_order, *bodies, state.body_inv_mass, state.body_inertia, state.body_active,
-                        state.body_start, state.offsets, state.x, state.v, state.w, dt,
-                        state.step, state.flags])
+                inputs=[state.body_order, *bodies, state.body_inv_mass, state.body_inertia,
+                        state.body_active, state.body_start, state.offsets, state.x,
+                        state.v, state.w, dt, state.step, state.flags])
             self._end = wp.launch(
                 kern.clump_end, state.body_launch, device=dev, record_cmd=True,
-                inputs=[state.body_order, *bodies, state.body_mass, state.body_inertia, state.body_active,
-                        state.body_start, state.body_world, state.x, state.v, state.w,
-                        state.f, state.t, state.active, kern.vec(*self.model.gravity),
-                        state.x_ref, *checks])
+                inputs=[state.body_order, *bodies, state.body_mass, state.body_inertia,
+                        state.body_active, state.body_start, state.body_world, state.x,
+                        state.v, state.w, state.f, state.t, state.active,
+                        kern.vec(*self.model.gravity), state.x_ref, *checks])
         else:
+            spheres = [state.order, state.x, state.v, state.w, state.f, state.t,
+                       state.inv_mass, state.inv_inertia, state.active]
             self._begin = wp.launch(kern.integrate_begin, state.launch, device=dev,
                                     record_cmd=True,
-                                    inputs=[state.order, state.x, state.v, state.w, state.f, state.t,
-                                            state.inv_mass, state.inv_inertia, state.active,
-                                            dt, state.step, state.flags])
+                                    inputs=[*spheres, dt, state.step, state.flags])
             self._end = wp.launch(kern.integrate_end, state.launch, device=dev,
                                   record_cmd=True,
-                                  inputs=[state.order, state.x, state.v, state.w, state.f, state.t,
-                                          state.inv_mass, state.inv_inertia, state.active,
-                                          state.world, state.x_ref, *checks])
+                                  inputs=[*spheres, state.world, state.x_ref, *checks])
         self._forces = wp.launch(
             self.force_kernel, state.launch, device=dev, record_cmd=True,
             inputs=[state.x, state.v, state.w, state.radius, state.weight_mass,
@@ -508,7 +506,8 @@ class Solver:
         grid = [self.inv_cell, self.bucket_mask, self.bucket_size, self.bucket_count,
                 self.bucket_items]
         wp.launch(kern.bin_particles, state.launch, device=dev,
-                  inputs=[state.order, state.packed, state.active, *grid[:3], *grid[3:], state.flags])
+                  inputs=[state.order, state.packed, state.active, *grid[:3], *grid[3:],
+                          state.flags])
         wp.launch(kern.build_neighbor_list, state.launch, device=dev,
                   inputs=[state.order, state.packed, *grid, state.x, state.radius, state.world,
                           state.body_of, state.active, kern.scalar(self.skin + self.reach),
