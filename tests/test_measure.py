@@ -722,6 +722,14 @@ def test_device_drum_camera_matches_the_host_images(precision):
         assert np.array_equal(cam.images()[w], ref)
         assert np.array_equal(cam.interfaces(0.1)[w], measure.interface(ref, 0.1),
                               equal_nan=True)
+    # the outer ring's powder, counted on the device: wall_coverage's numerator
+    ring = measure.outer_ring(200, 0.1)
+    for crop in (0.1, 0.3):
+        powder = cam.ring_powder(crop)
+        for w, image in enumerate(cam.images()):
+            assert powder[w] / measure.outer_ring(200, crop).sum() == \
+                measure.wall_coverage(image, crop=crop)
+    assert cam.ring_powder(0.1)[0] == (cam.images()[0] & ring).sum() > 0
 
 
 def test_wall_coverage_of_a_half_bed_and_of_a_coated_wall():

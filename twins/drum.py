@@ -531,14 +531,15 @@ class _Camera:
         self.device = measure.DrumCamera(sim, DRUM_DIAMETER_M, preset.px)
 
     def expose(self):
-        """Step through one exposure; return its bool images and interfaces (one row per
-        world)."""
+        """Step through one exposure; return its bool images, interfaces and powder
+        pixels in the outer ring (one row per world)."""
         self.device.start()
         for k in range(self.frames):
             if k:
                 self.sim.step(self.tick)
             self.device.frame()
-        return self.device.images(), self.device.interfaces(CROP)
+        return (self.device.images(), self.device.interfaces(CROP),
+                self.device.ring_powder(CROP))
 
     def snapshot(self):
         """The interfaces of one frame (no exposure), one row per world."""
@@ -616,26 +617,32 @@ def _spin_up(sim, cam: _Camera, preset: DrumPreset):
 
 def _record(sim, cam: _Camera, preset: DrumPreset):
     """Stage 3: ``n_images`` exposures ``image_interval_s`` apart; per world a list of
-    bool images and their interfaces, the images' start times, and the bed centroid x and
-    angle of each image's first frame."""
+    bool images and their interfaces, the images' start times, the bed centroid x and
+    angle of each image's first frame, and the wall coverage of its images
+    (:func:`twins.measure.wall_coverage`, counted on the device)."""
     nw = sim.model.n_worlds
     gap = max(0, int(round(preset.image_interval_s / sim.dt)) - cam.exposure_steps)
     images, interfaces = [[] for _ in range(nw)], [[] for _ in range(nw)]
     times, centroid = [], [[] for _ in range(nw)]
+    powder = np.zeros(nw, dtype=np.int64)
     for k in range(int(preset.n_images)):
         if k:
             sim.step(gap)
         times.append(sim.time)
         for w, c in enumerate(zip(*_bed_angles(sim))):
             centroid[w].append((float(c[0]), float(c[1])))
-        imgs, ifs = cam.expose()
+        imgs, ifs, ring = cam.expose()
+        powder += ring
         for w in range(nw):
             images[w].append(imgs[w])
             interfaces[w].append(ifs[w])
-    return images, interfaces, times, centroid
+    ring_px = int(measure.outer_ring(preset.px, CROP).sum())
+    coverage = powder / float(int(preset.n_images) * ring_px)
+    return images, interfaces, times, centroid, coverage
 
 
-def _result(rpm, images, interfaces, times, centroid, steady, steady_at, hist_w, t_spin):
+def _result(rpm, images, interfaces, times, centroid, coverage, steady, steady_at, hist_w,
+            t_spin):
     m = measure.measure_interfaces(np.stack(interfaces), diameter_m=DRUM_DIAMETER_M,
                                    chord=CHORD, rotation=ROTATION)
     return {
@@ -653,7 +660,7 @@ def _result(rpm, images, interfaces, times, centroid, steady, steady_at, hist_w,
         "cubic_d_mm": m["cubic_d_mm"], "cubic_rmse_mm": m["cubic_rms_mm"],
         "n_images": m["n_images"], "px": m["px"], "mm_per_px": m["mm_per_px"],
         "image_times_s": list(times),
-        "wall_coverage": measure.wall_coverage(np.stack(images), crop=CROP),
+        "wall_coverage": float(coverage),
         "bed_centroid_x_mm": float(np.mean([c[0] for c in centroid])) * 1e3,
         "bed_angle_deg": float(np.mean([c[1] for c in centroid])),
         "x_px": m["x_px"], "interface_avg_px": m["interface_avg_px"],
@@ -718,7 +725,7 @@ def run_drum_batch(parameter_sets, rpm=DEFAULT_RPM, preset="tiny", seeds=0, *, d
     t_spin = sim.time
     if progress is not None:
         progress(f"spin-up done at t = {sim.time:.3f} s")
-    images, interfaces, times, centroid = _record(sim, cam, p)
+    images, interfaces, times, centroid, coverage = _record(sim, cam, p)
     t_rec = sim.time - t_spin
     if progress is not None:
         progress(f"record done at t = {sim.time:.3f} s")
@@ -733,8 +740,8 @@ def run_drum_batch(parameter_sets, rpm=DEFAULT_RPM, preset="tiny", seeds=0, *, d
             w = s_idx * len(speeds) + k
             hist_w = {k: (v if k == "time_s" else v[w]) for k, v in hist.items()}
             rec_times = [t - t_spin for t in times]
-            res = _result(v, images[w], interfaces[w], rec_times, centroid[w], steady[w],
-                          steady_at[w], hist_w, t_spin)
+            res = _result(v, images[w], interfaces[w], rec_times, centroid[w], coverage[w],
+                          steady[w], steady_at[w], hist_w, t_spin)
             res["lost_particles"] = lost[w]
             results.append(res)
         status = "ok" if all(r["steady"] for r in results) else "unsteady"

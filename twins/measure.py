@@ -602,12 +602,16 @@ def wall_coverage(images, crop=0.10) -> float:
         imgs = imgs[None]
     if imgs.ndim != 3 or imgs.shape[1] != imgs.shape[2] or imgs.shape[0] == 0:
         raise ValueError(f"images must be square bool images (k, n, n), got shape {imgs.shape}")
-    c = _fraction("crop", crop, 0.0, 1.0)
-    n = imgs.shape[1]
+    ring = outer_ring(imgs.shape[1], _fraction("crop", crop, 0.0, 1.0))
+    return float(imgs[:, ring].mean())
+
+
+def outer_ring(n: int, crop: float) -> np.ndarray:
+    """(n, n) bool: the pixels of an n-px drum image between the crop circle (radius
+    ``(1 - crop) n / 2``) and the wall, those :func:`wall_coverage` reads."""
     x = interface_x(n)
     rr = np.hypot(x[None, :], x[:, None])
-    ring = (rr > (1.0 - c) * n / 2.0) & (rr <= n / 2.0)
-    return float(imgs[:, ring].mean())
+    return (rr > (1.0 - crop) * n / 2.0) & (rr <= n / 2.0)
 
 
 def measure_interfaces(interfaces, diameter_m=0.084, chord=0.2, rotation="clockwise") -> dict:
@@ -700,6 +704,15 @@ def _threshold_counts(count: wp.array3d(dtype=int), need: int, image: wp.array3d
 
 
 @wp.kernel
+def _count_in_ring(count: wp.array3d(dtype=int), need: int, ring: wp.array2d(dtype=wp.uint8),
+                   powder: wp.array(dtype=int)):
+    # one thread per pixel: the powder pixels of the ring, an integer sum (any order)
+    w, i, j = wp.tid()
+    if ring[i, j] != wp.uint8(0) and count[w, i, j] >= need:
+        wp.atomic_add(powder, w, 1)
+
+
+@wp.kernel
 def _column_interfaces(count: wp.array3d(dtype=int), need: int, crop: wp.float64,
                        out: wp.array2d(dtype=wp.float64)):
     # one thread per (world, column): interface() of the thresholded exposure
@@ -733,8 +746,8 @@ class DrumCamera:
     functions exactly.
 
     ``start()`` begins an exposure, ``frame()`` adds the particles as they are now,
-    ``interfaces(crop)`` and ``images()`` read the exposure so far (powder where the pixel
-    was covered in at least half of its frames).
+    ``interfaces(crop)``, ``images()`` and ``ring_powder(crop)`` read the exposure so far
+    (powder where the pixel was covered in at least half of its frames).
     """
 
     def __init__(self, sim, diameter: float, px: int):
@@ -751,6 +764,7 @@ class DrumCamera:
         self._count = wp.zeros(shape, dtype=int, device=dev)
         self._stamp = 0
         self.frames = 0
+        self._ring = None   # (crop, device mask) of the last ring_powder
 
     def start(self):
         self._count.zero_()
@@ -786,6 +800,19 @@ class DrumCamera:
         wp.launch(_threshold_counts, dim=self._count.shape, device=self.sim.device,
                   inputs=[self._count, self._need(), img])
         return img.numpy().astype(bool)
+
+    def ring_powder(self, crop: float = 0.10) -> np.ndarray:
+        """(n_worlds,) powder pixels of the exposure in the outer ring of
+        :func:`outer_ring` (of ``outer_ring(px, crop).sum()``): :func:`wall_coverage`
+        without copying the images back."""
+        c = _fraction("crop", crop, 0.0, 1.0)
+        if self._ring is None or self._ring[0] != c:
+            ring = outer_ring(self.px, c).astype(np.uint8)
+            self._ring = (c, wp.array(ring, dtype=wp.uint8, device=self.sim.device))
+        powder = wp.zeros(self._count.shape[0], dtype=int, device=self.sim.device)
+        wp.launch(_count_in_ring, dim=self._count.shape, device=self.sim.device,
+                  inputs=[self._count, self._need(), self._ring[1], powder])
+        return powder.numpy()
 
 
 # --------------------------------------------------------------------------- GranuHeap
