@@ -239,6 +239,13 @@ class Control:
         velocity = s["velocity"].astype(float)
         return origin + velocity * (step - int(s["step0"])) * dt
 
+    def wall_origins(self, k: int, worlds, step: int, dt: float) -> np.ndarray:
+        """:meth:`wall_origin` of slot k in each of ``worlds`` (n x 3)."""
+        s = self.table[np.asarray(worlds, dtype=np.int64) * self.model.n_walls + k]
+        origin = s["origin"].astype(float)
+        velocity = s["velocity"].astype(float)
+        return origin + velocity * (step - s["step0"].astype(np.int64))[:, None] * dt
+
     def wall_tangent(self, world: int, k: int, step: int, dt: float) -> np.ndarray | None:
         """Wall slot k's tangent at ``step`` (a rectangle turns with its spin)."""
         wall = self.world_walls[world][k]
@@ -747,6 +754,12 @@ class Simulation:
     def wall_origin(self, world: int, k: int) -> np.ndarray:
         """Current position of wall slot k's origin in ``world``."""
         return self.control.wall_origin(world, k, self.steps, self.dt)
+
+    def wall_origins(self, k: int, worlds=None) -> np.ndarray:
+        """Current positions (n x 3) of wall slot k's origin in ``worlds`` (indices,
+        default all), with one read of the clock."""
+        worlds = np.arange(self.model.n_worlds) if worlds is None else worlds
+        return self.control.wall_origins(k, worlds, self.steps, self.dt)
 
     def set_wall(self, k: int, world: int | None = None, **changes):
         """Change wall slot k (in one world or all) from now on (``velocity``, ``rpm``,

@@ -358,6 +358,10 @@ def test_wall_changes_reach_the_device_slot_by_slot():
     assert after.tobytes() == host.tobytes()
     assert np.flatnonzero(after["velocity"][:, 2]).tolist() == [1, 2, 3, 8]
     assert after["velocity"][[1, 2, 3, 8], 2].tolist() == pytest.approx([0.01, 0.02, 0.02, 0.05])
+    # the origins of a slot in many worlds at once: each world's, bitwise
+    for k in (0, 1):
+        many = control.wall_origins(k, [4, 0, 1], 123, 2e-6)
+        assert many.tolist() == [control.wall_origin(w, k, 123, 2e-6).tolist() for w in (4, 0, 1)]
 
 
 def test_solver_steps_a_state_and_control_of_its_own():

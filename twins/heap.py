@@ -290,7 +290,7 @@ def run_heap_batch(parameter_sets, preset="tiny", seeds=0, *, device=None,
         lifting = np.flatnonzero(phase == LIFT)
         if lifting.size:  # the heaps' tops, for all lifting worlds at once
             edges = np.full(nw, np.inf)
-            edges[lifting] = [sim.wall_origin(w, TUBE)[2] for w in lifting]
+            edges[lifting] = sim.wall_origins(TUBE, lifting)[:, 2]
             tops = heap_tops(edges)
         # every particle's position, read only when a world's fill or settling ends
         ending = (phase == FILL) & ((ke < thr) & (step >= fill_min) | (step >= fill_max)) \
