@@ -234,13 +234,10 @@ class Control:
 
     def wall_origin(self, world: int, k: int, step: int, dt: float) -> np.ndarray:
         """Position of wall slot k's origin in ``world`` at ``step``."""
-        s = self.table[world * self.model.n_walls + k]
-        origin = s["origin"].astype(float)
-        velocity = s["velocity"].astype(float)
-        return origin + velocity * (step - int(s["step0"])) * dt
+        return self.wall_origins(k, [world], step, dt)[0]
 
     def wall_origins(self, k: int, worlds, step: int, dt: float) -> np.ndarray:
-        """:meth:`wall_origin` of slot k in each of ``worlds`` (n x 3)."""
+        """Positions (n x 3) of wall slot k's origin in each of ``worlds`` at ``step``."""
         s = self.table[np.asarray(worlds, dtype=np.int64) * self.model.n_walls + k]
         origin = s["origin"].astype(float)
         velocity = s["velocity"].astype(float)

@@ -358,10 +358,12 @@ def test_wall_changes_reach_the_device_slot_by_slot():
     assert after.tobytes() == host.tobytes()
     assert np.flatnonzero(after["velocity"][:, 2]).tolist() == [1, 2, 3, 8]
     assert after["velocity"][[1, 2, 3, 8], 2].tolist() == pytest.approx([0.01, 0.02, 0.02, 0.05])
-    # the origins of a slot in many worlds at once: each world's, bitwise
+    # the origins of a slot in many worlds at once, in the order asked: each world's
     for k in (0, 1):
         many = control.wall_origins(k, [4, 0, 1], 123, 2e-6)
         assert many.tolist() == [control.wall_origin(w, k, 123, 2e-6).tolist() for w in (4, 0, 1)]
+    z = control.wall_origins(0, [4, 0, 1], 123, 2e-6)[:, 2]
+    assert z.tolist() == pytest.approx([0.05 * 123 * 2e-6, 0.0, 0.02 * 123 * 2e-6], rel=1e-6)
 
 
 def test_solver_steps_a_state_and_control_of_its_own():
