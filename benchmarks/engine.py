@@ -1,12 +1,13 @@
 """Engine throughput: particle-steps per second on a dense settled bed, full model
 (Hertz-Mindlin with history, CDT rolling friction, SJKR cohesion on).
 
-    python benchmarks/engine.py [--device cpu|cuda] [--quick] [--json] [--clumps]
+    python benchmarks/engine.py [--device cpu|cuda] [--quick] [--json] [--clumps] [--lanes 1,4]
 
 CPU: one bed (20,000 particles; 4,000 with --quick) settled in a 40 mm tube, then timed,
 and the same settled bed, particle count and time step run by LIGGGHTS 3.8 (1 process)
 when ``liggghts`` is installed.  CUDA: one big bed (tiles of a settled block side by side
-in a box) of 1e4 to 4e6 particles, and batches of 256 to 4096 worlds of 2,000 particles.
+in a box) of 1e4 to 4e6 particles, and batches of 256 to 4096 worlds of 2,000 particles,
+each timed with every number of force-kernel lanes given by ``--lanes`` (Solver ``lanes``).
 ``--clumps``: instead, a settled bed of rigid dimers (aspect ratio 1.5, members of
 1.0-1.2 mm) against a settled bed of as many spheres of the members' sizes, in the same
 run: member-sphere steps per second of each (20,000 spheres on the CPU, 4,000 with
@@ -62,9 +63,9 @@ def settle_tube_bed(n: int, device: str, seed: int = 0, settle_s: float = 0.15,
     return sim
 
 
-def box_bed(n_target: int, tile, device: str, worlds: int = 1):
+def box_bed(n_target: int, tile, device: str, worlds: int = 1, lanes: int = 1):
     """Copies of a settled block (positions, radii) side by side in a box, or as
-    ``worlds`` separate worlds of one block each."""
+    ``worlds`` separate worlds of one block each (``lanes``: the Solver's)."""
     x0, r0 = tile
     lo, hi = x0.min(0) - r0.max(), x0.max(0) + r0.max()
     size = hi - lo
@@ -89,7 +90,7 @@ def box_bed(n_target: int, tile, device: str, worlds: int = 1):
         for _ in range(worlds):
             b.add_world(x0, r0, material=MATERIAL, law=LAW, walls=walls,
                         box=([-0.03, -0.03, -0.01], [0.03, 0.03, float(hi[2]) + 0.02]))
-    return Simulation(b.finalize(), dt=DT, skin=SKIN, device=device)
+    return Simulation(b.finalize(), dt=DT, skin=SKIN, device=device, lanes=lanes)
 
 
 def time_steps(sim: Simulation, steps: int) -> float:
@@ -128,23 +129,28 @@ def cpu_rows(quick: bool):
     return rows
 
 
-def cuda_rows(quick: bool):
+def cuda_rows(quick: bool, lanes=(1,)):
+    """The big beds and the batches, each timed with every number of force-kernel lanes
+    in ``lanes`` in turn (the same bed)."""
     tile_sim = settle_tube_bed(2000, "cuda", settle_s=0.15)
     tile = (tile_sim.positions(), tile_sim.radii())
     rows = []
     sizes = [10_000, 100_000] if quick else [10_000, 100_000, 1_000_000, 4_000_000]
+    name = wp.get_device("cuda").name
     for n in sizes:
-        sim = box_bed(n, tile, "cuda")
-        steps = 500 if quick else 2000
-        rows.append(row("demwarp", wp.get_device("cuda").name, sim.model.n_particles, 1,
-                        steps, time_steps(sim, steps), precision="float32"))
-        del sim
+        for n_lanes in lanes:
+            sim = box_bed(n, tile, "cuda", lanes=n_lanes)
+            steps = 500 if quick else 2000
+            rows.append(row("demwarp", name, sim.model.n_particles, 1, steps,
+                            time_steps(sim, steps), precision="float32", lanes=n_lanes))
+            del sim
     for worlds in ([256] if quick else [256, 1024, 4096]):
-        sim = box_bed(0, tile, "cuda", worlds=worlds)
-        steps = 500 if quick else 1000
-        rows.append(row("demwarp", wp.get_device("cuda").name, sim.model.n_particles,
-                        worlds, steps, time_steps(sim, steps), precision="float32"))
-        del sim
+        for n_lanes in lanes:
+            sim = box_bed(0, tile, "cuda", worlds=worlds, lanes=n_lanes)
+            steps = 500 if quick else 1000
+            rows.append(row("demwarp", name, sim.model.n_particles, worlds, steps,
+                            time_steps(sim, steps), precision="float32", lanes=n_lanes))
+            del sim
     return rows
 
 
@@ -174,11 +180,15 @@ def main(argv=None):
     p.add_argument("--json", action="store_true")
     p.add_argument("--clumps", action="store_true",
                    help="a dimer bed against a sphere bed of as many spheres")
+    p.add_argument("--lanes", default="1",
+                   help="CUDA: force-kernel lanes to time each bed with, e.g. 1,4")
     a = p.parse_args(argv)
     if a.clumps:
         rows = clump_rows(a.device, a.quick)
+    elif a.device == "cpu":
+        rows = cpu_rows(a.quick)
     else:
-        rows = cpu_rows(a.quick) if a.device == "cpu" else cuda_rows(a.quick)
+        rows = cuda_rows(a.quick, [int(v) for v in a.lanes.split(",")])
     if a.json:
         print(json.dumps(rows, indent=1))
         return 0
@@ -187,7 +197,8 @@ def main(argv=None):
     for r in rows:
         print(f"{r['code']:9} {r['device'][:28]:28} {r['particles']:>10} {r['worlds']:>6} "
               f"{r['steps']:>6} {r['seconds']:>8.3f} {r['particle_steps_per_s']:>16.3e}"
-              + (f"  {r['shape']}" if "shape" in r else ""))
+              + (f"  {r['shape']}" if "shape" in r else "")
+              + (f"  lanes {r['lanes']}" if "lanes" in r else ""))
     return 0
 
 

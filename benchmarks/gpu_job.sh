@@ -14,12 +14,15 @@
 #
 # Tasks: fig12 | fig10 (examples/jenkins2024/fig12_heap.py at paper, 2 seeds);
 #   bench-new-TWIN-N | bench-old-TWIN-N (benchmarks/study.py at tiny, N samples, this
-#   tree or 854f8e6); engine-new (benchmarks/engine.py); study-TWIN-BATCH[-PRESET[-N]]
+#   tree or 854f8e6); engine-new[-L] (benchmarks/engine.py, with lanes 1 and L);
+#   study-TWIN-BATCH[-PRESET[-N]]
 #   (demwarp study run jenkins2024 at PRESET, default tiny, its first N samples if given,
-#   resumable); profile-TWIN-N | profbase-TWIN-N (benchmarks/profile_twin.py at tiny, N
-#   samples, this tree or the baseline tree put in .gpujob/base by git archive);
+#   resumable); profile-TWIN-N[-L] | profbase-TWIN-N (benchmarks/profile_twin.py at tiny,
+#   N samples, this tree with L force-kernel lanes (default 1) or the baseline tree put
+#   in .gpujob/base by git archive);
 #   functions-TWIN-N (profile_twin.py --functions 30: the host functions, under cProfile);
-#   kernels-N (benchmarks/step_kernels.py: a heap batch's step, kernel by kernel);
+#   kernels-N[-L] (benchmarks/step_kernels.py: a heap batch's step, kernel by kernel,
+#   with 1 and L lanes);
 #   hidden-CASE (benchmarks/hidden_mechanisms.py with the heap at small and the drum at
 #   tiny-long, --suggest, resumable from its cache); mcc-SERIES-PRESET (demwarp diagnose
 #   of examples/mcc, mu_r and CED free, 45 rpm held out, resumable).  Tasks joined by
@@ -65,12 +68,15 @@ task() {  # task T LEFT: one task, its log in /root/runs/logs/T.log
       (cd .gpujob/old && PYTHONPATH=/root/site:$PWD WARP_CACHE_PATH=/root/wcache-old \
         timeout $LEFT python3 benchmarks/study.py --device cuda --preset tiny --samples $N \
         --twins $TW --json) > $L 2>&1 ;;
-    engine-new) timeout $LEFT python3 benchmarks/engine.py --device cuda --json > $L 2>&1 ;;
-    profile-*) IFS=- read -r _ TW N <<< "$T"
+    engine-new*) IFS=- read -r _ _ LN <<< "$T"
+      timeout $LEFT python3 benchmarks/engine.py --device cuda --json \
+        --lanes 1${LN:+,$LN} > $L 2>&1 ;;
+    profile-*) IFS=- read -r _ TW N LN <<< "$T"
       timeout $LEFT python3 benchmarks/profile_twin.py --device cuda --preset tiny \
-        --samples $N --twins $TW > $L 2>&1 ;;
-    kernels-*) timeout $LEFT python3 benchmarks/step_kernels.py --device cuda --preset tiny \
-        --samples ${T#kernels-} > $L 2>&1 ;;
+        --samples $N --twins $TW --lanes ${LN:-1} > $L 2>&1 ;;
+    kernels-*) IFS=- read -r _ N LN <<< "$T"
+      timeout $LEFT python3 benchmarks/step_kernels.py --device cuda --preset tiny \
+        --samples $N --lanes 1${LN:+,$LN} > $L 2>&1 ;;
     functions-*) IFS=- read -r _ TW N <<< "$T"
       timeout $LEFT python3 benchmarks/profile_twin.py --device cuda --preset tiny \
         --samples $N --twins $TW --functions 30 > $L 2>&1 ;;

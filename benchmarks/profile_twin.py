@@ -1,6 +1,6 @@
 """Where a twin's batch spends its wall time: stepping on the device or the host between.
 
-    python benchmarks/profile_twin.py [--device cuda] [--preset tiny] [--samples 256] [--twins heap,flow,drum] [--json] [--functions 25]
+    python benchmarks/profile_twin.py [--device cuda] [--preset tiny] [--samples 256] [--twins heap,flow,drum] [--json] [--functions 25] [--lanes 4]
 
 Issue 18 asks why the twins' batches run at a fraction of the engine's particle-step
 rate.  This runs one batch of each twin (the jenkins2024 samples of benchmarks/study.py,
@@ -75,7 +75,7 @@ def main(argv=None):
     parser.add_argument("--functions", type=int, default=0,
                         help="list the N functions with the most time (cProfile)")
     a = parser.parse_args(argv)
-    load_kernels(a.device)
+    load_kernels(a.device, a.lanes)
     simulation.Simulation.step = _timed_step(simulation.Simulation.step)
     for twin in a.twins.split(","):
         profiler = cProfile.Profile() if a.functions else None
@@ -92,7 +92,7 @@ def main(argv=None):
         if a.json:
             print(json.dumps(r), flush=True)
             continue
-        print(f"{twin} {a.preset} {r['device']}: {r['samples']} samples, {r['worlds']} worlds, "
+        print(f"{twin} {a.preset} {r['device']} lanes {a.lanes}: {r['samples']} samples, {r['worlds']} worlds, "
               f"{r['particles']} particles; wall {r['wall_s']} s = stepping {r['stepping_s']} s "
               f"+ host {r['host_s']} s; {r['steps']} steps in {r['step_calls']} calls; "
               f"{r['rate_wall']:.3e} particle-steps/s of wall, {r['rate_stepping']:.3e} of "

@@ -68,25 +68,30 @@ def build_parser(description: str) -> argparse.ArgumentParser:
     p.add_argument("--samples", type=int, default=8)
     p.add_argument("--twins", default="heap,flow,drum")
     p.add_argument("--json", action="store_true")
+    p.add_argument("--lanes", type=int, default=1,
+                   help="the force kernel's threads per particle (Solver lanes)")
     return p
 
 
-def load_kernels(device: str) -> float:
-    """Compile (or load) the base model's force kernel (built per choice of sub-models)
-    and every other kernel, so that no timing includes it; returns the seconds taken."""
+def load_kernels(device: str, lanes: int = 1) -> float:
+    """Compile (or load) the base model's force kernel (built per choice of sub-models
+    and lanes) and every other kernel, so that no timing includes it, and make ``lanes``
+    the solvers' default; returns the seconds taken."""
     import warp as wp
 
-    from demwarp import contact, kernels
+    from demwarp import contact, kernels, simulation
 
     t0 = time.perf_counter()
-    kernels.contact_kernel("float32", contact.base_model())
+    simulation.Solver.default_lanes = lanes
+    kernels.contact_kernel("float32", contact.base_model(), lanes)
     wp.force_load(device=device)
     return time.perf_counter() - t0
 
 
 def main(argv=None):
     a = build_parser(__doc__.splitlines()[0]).parse_args(argv)
-    print(f"kernels loaded (compiled or from the cache) in {load_kernels(a.device):.1f} s")
+    print(f"kernels loaded (compiled or from the cache) in "
+          f"{load_kernels(a.device, a.lanes):.1f} s")
     rows = []
     for twin in a.twins.split(","):
         rows.append(run_twin(twin, a.preset, a.samples, a.device))

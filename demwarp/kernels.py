@@ -56,6 +56,7 @@ FLAG_BAD_STEP = 1
 FLAG_OVERFLOW = 2       # a neighbour list was full
 FLAG_CELL_OVERFLOW = 3  # a grid bucket was full
 N_FLAGS = 4
+LANES = (1, 2, 4, 8)    # threads per particle the force kernel may use
 
 _CACHE: dict = {}
 _CONTACT_CACHE: dict = {}
@@ -529,6 +530,24 @@ def _build(S):
             t[i] = V()
             count[i] = 0
 
+    @wp.kernel
+    def sum_lanes(order: wp.array(dtype=int), lanes: int, lane_f: wp.array(dtype=V),
+                  lane_t: wp.array(dtype=V), f: wp.array(dtype=V), t: wp.array(dtype=V),
+                  flags: wp.array(dtype=int)):
+        """Each particle's force and torque: the force kernel's lanes added in lane
+        order (``contact_kernel`` with more than one lane)."""
+        i = visited(order, wp.tid())
+        if halted(flags) or i < 0:
+            return
+        n = f.shape[0]
+        fi = lane_f[i]
+        ti = lane_t[i]
+        for lane in range(1, lanes):
+            fi = fi + lane_f[lane * n + i]
+            ti = ti + lane_t[lane * n + i]
+        f[i] = fi
+        t[i] = ti
+
     # ------------------------------------------------------------------ read-outs
     @wp.kernel
     def world_kinetic_energy(start: wp.array(dtype=int), v: wp.array(dtype=V),
@@ -561,7 +580,7 @@ def _build(S):
 
     return SimpleNamespace(
         scalar=S, vec=V, quat=Q, Wall=Wall, wall_origin=wall_origin,
-        world_kinetic_energy=world_kinetic_energy, retire=retire,
+        world_kinetic_energy=world_kinetic_energy, retire=retire, sum_lanes=sum_lanes,
         clump_begin=clump_begin, clump_end=clump_end,
         wall_closest_point=wall_closest_point, integrate_begin=integrate_begin,
         integrate_end=integrate_end, pack_positions=pack_positions,
@@ -582,7 +601,7 @@ def parameter_struct(precision: str, fields: tuple):
     return _CONTACT_CACHE[key]
 
 
-def contact_kernel(precision: str, selection: dict):
+def contact_kernel(precision: str, selection: dict, lanes: int = 1):
     """The force kernel of the sub-models ``selection`` (family -> name, see
     :func:`demwarp.contact.select`) and its parameter struct, built once and cached.
 
@@ -595,10 +614,20 @@ def contact_kernel(precision: str, selection: dict):
     torque from its contacts are added to ``wall_force`` and ``wall_torque``.
     ``mass`` is the mass the body-force sub-model weighs (zero for the members of a
     rigid clump, whose body carries its weight), ``contact_mass`` the one the contact
-    laws see (a clump member's is its body's, as LIGGGHTS' multisphere)."""
+    laws see (a clump member's is its body's, as LIGGGHTS' multisphere).
+
+    ``lanes`` threads share each particle (``launch`` particles, ``lanes * launch``
+    threads): lane l takes the neighbour slots and walls l, l + lanes, ... in order and
+    writes its sum to ``f[l * n + i]`` (lane 0's starts with the body force);
+    ``sum_lanes`` then adds the lanes in order.  With one lane that is the sum above and
+    ``f`` is the particles' force; with more, each step's sums are grouped by lane, so
+    trajectories agree with one lane's to round-off, and are the same for the same
+    number of lanes whatever the batch."""
     from . import contact
 
-    key = ("kernel", precision, tuple(sorted(selection.items())))
+    if lanes not in LANES:
+        raise ValueError(f"lanes must be one of {LANES}, got {lanes!r}")
+    key = ("kernel", precision, tuple(sorted(selection.items())), lanes)
     if key in _CONTACT_CACHE:
         return _CONTACT_CACHE[key]
     base = kernels_for(precision)
@@ -650,7 +679,7 @@ def contact_kernel(precision: str, selection: dict):
         x: wp.array(dtype=V), v: wp.array(dtype=V), w: wp.array(dtype=V),
         radius: wp.array(dtype=S), mass: wp.array(dtype=S), contact_mass: wp.array(dtype=S),
         world: wp.array(dtype=int), active: wp.array(dtype=int),
-        order: wp.array(dtype=int),
+        order: wp.array(dtype=int), launch: int,
         nbr_count: wp.array(dtype=int), nbr_index: wp.array(dtype=int),
         nbr_hist: wp.array(dtype=V), nbr_bond: wp.array(dtype=int),
         slot_stride: int, particle_stride: int,
@@ -661,13 +690,19 @@ def contact_kernel(precision: str, selection: dict):
         record: wp.array(dtype=int), wall_force: wp.array(dtype=wp.vec3d), wall_torque: wp.array(dtype=wp.vec3d),
         f: wp.array(dtype=V), t: wp.array(dtype=V), flags: wp.array(dtype=int),
     ):
-        i = visited(order, wp.tid())
+        lane = int(0)
+        k_thread = wp.tid()
+        if wp.static(lanes > 1):
+            lane = k_thread // launch
+            k_thread = k_thread - lane * launch
+        i = visited(order, k_thread)
         n_total = x.shape[0]
         if halted(flags) or i < 0:
             return
+        out = lane * n_total + i
         if active[i] == 0:
-            f[i] = V()
-            t[i] = V()
+            f[out] = V()
+            t[out] = V()
             return
         xi = x[i]
         vi = v[i]
@@ -676,11 +711,16 @@ def contact_kernel(precision: str, selection: dict):
         mi = contact_mass[i]
         wid = world[i]
         p = pair_params[wid]
-        fi = body(p, gravity, vi, ri, mass[i])
+        if wp.static(lanes == 1):
+            fi = body(p, gravity, vi, ri, mass[i])
+        else:
+            fi = V()
+            if lane == 0:
+                fi = body(p, gravity, vi, ri, mass[i])
         ti = V()
         inertia_i = S(1.4) * mi * ri * ri  # inertia about the contact point, 7/5 m R^2
         # particle-particle contacts, in the sorted order of the neighbour list
-        for k in range(nbr_count[i]):
+        for k in range(lane, nbr_count[i], lanes):
             slot = k * slot_stride + i * particle_stride
             j = nbr_index[slot]
             d = xi - x[j]
@@ -722,7 +762,7 @@ def contact_kernel(precision: str, selection: dict):
             ti = ti - cri * wp.cross(n, ft) + mr
         # particle-wall contacts, in wall order
         s = step[0]
-        for k in range(n_walls):
+        for k in range(lane, n_walls, lanes):
             wall = walls[wid * n_walls + k]
             slot = k * n_total + i
             if wall.kind == WALL_NONE:
@@ -762,8 +802,8 @@ def contact_kernel(precision: str, selection: dict):
                 tw = tw - wp.vec3d(wp.float64(mr[0]), wp.float64(mr[1]), wp.float64(mr[2]))
                 wp.atomic_add(wall_force, wid * n_walls + k, fw)
                 wp.atomic_add(wall_torque, wid * n_walls + k, tw)
-        f[i] = fi
-        t[i] = ti
+        f[out] = fi
+        t[out] = ti
 
     _CONTACT_CACHE[key] = (contact_forces, Params)
     return _CONTACT_CACHE[key]

@@ -110,6 +110,7 @@ class State:
         self.running = np.ones(model.n_worlds, dtype=bool)
         self.order = wp.zeros(0, dtype=int, device=device)
         self.launch = n
+        self.lane_forces = None     # the force kernel's per-lane sums (Solver ``lanes``)
         if not model.clumped:
             # a sphere is its own body: it weighs and meets others with its own mass
             self.body_of = arr(np.arange(n), int)
@@ -325,15 +326,20 @@ class Solver:
     graphs (default; False launches each kernel from Python, as a reference),
     ``relaunch_idle``: how many threads the step kernels may spend on the particles of
     retired worlds before they are launched again for the running ones only (default
-    2**18: recording and capturing anew costs more than a few idle threads save).  The
-    launches are recorded for one state and one control at a time (recorded again when
-    others are passed)."""
+    2**18: recording and capturing anew costs more than a few idle threads save),
+    ``lanes``: threads per particle in the force kernel, 1, 2, 4 or 8 (default
+    :attr:`default_lanes`, 1; more shorten each thread's walk over its neighbours and
+    walls, for small batches on a GPU, and group the force sums by lane, so the
+    trajectories agree with one lane's to round-off).  The launches are recorded for
+    one state and one control at a time (recorded again when others are passed)."""
+
+    default_lanes = 1   # the force kernel's threads per particle when not given
 
     def __init__(self, model: Model, *, dt: float | None = None, skin: float | None = None,
                  device: str | None = None, precision: str = "float32",
                  max_speed: float = 50.0, impact_speed: float = 1.0,
                  check_every: int = 200, graph: bool | None = None,
-                 relaunch_idle: int = 1 << 18):
+                 relaunch_idle: int = 1 << 18, lanes: int | None = None):
         self.model = model
         self.device = resolve_device(device)
         self.kern = kernels.kernels_for(precision)
@@ -380,7 +386,11 @@ class Solver:
                                                             model.pair_law_values(w),
                                                             0.5 * r_max)
                                          for w in range(model.n_worlds)])
-        self.force_kernel, self.Parameters = kernels.contact_kernel(precision, model.submodels)
+        self.lanes = self.default_lanes if lanes is None else lanes
+        if self.lanes not in kernels.LANES:
+            raise ValueError(f"lanes must be one of {kernels.LANES}, got {lanes!r}")
+        self.force_kernel, self.Parameters = kernels.contact_kernel(precision, model.submodels,
+                                                                    self.lanes)
         self.fields = contact.fields_of(model.submodels)
         self.capacity = _neighbor_capacity(r_min, r_max, self.skin + self.reach)
         self._setup_parameters()
@@ -489,15 +499,28 @@ class Solver:
             self._end = wp.launch(kern.integrate_end, state.launch, device=dev,
                                   record_cmd=True,
                                   inputs=[*spheres, state.world, state.x_ref, *checks])
+        lanes = self.lanes
+        out = [state.f, state.t]
+        self._sum_lanes = None
+        if lanes > 1:
+            if state.lane_forces is None or state.lane_forces[0].shape[0] != lanes * state.n:
+                state.lane_forces = tuple(wp.zeros(lanes * state.n, dtype=kern.vec, device=dev)
+                                          for _ in range(2))
+            out = list(state.lane_forces)
+            self._sum_lanes = wp.launch(
+                kern.sum_lanes, state.launch, device=dev, record_cmd=True,
+                inputs=[state.order, lanes, *state.lane_forces, state.f, state.t,
+                        state.flags])
         self._forces = wp.launch(
-            self.force_kernel, state.launch, device=dev, record_cmd=True,
+            self.force_kernel, lanes * state.launch, device=dev, record_cmd=True,
             inputs=[state.x, state.v, state.w, state.radius, state.weight_mass,
                     state.contact_mass, state.world,
-                    state.active, state.order, *state.nbr, *state.strides, self.pair_params,
+                    state.active, state.order, state.launch, *state.nbr, *state.strides,
+                    self.pair_params,
                     control.walls, self.wall_params, state.wall_hist, state.wall_bond,
                     self.model.n_walls, kern.vec(*self.model.gravity), dt,
                     wp.float64(self.dt), state.step, state.record, state.wall_force,
-                    state.wall_torque, state.f, state.t, state.flags])
+                    state.wall_torque, *out, state.flags])
         self._state = state
         self._bound = key
 
@@ -562,8 +585,13 @@ class Solver:
         elif state.rebuild.numpy()[0]:
             self.rebuild_neighbors(state)
             self._bind(state, control)
-        self._forces.launch()
+        self._launch_forces()
         self._end.launch()
+
+    def _launch_forces(self):
+        self._forces.launch()
+        if self._sum_lanes is not None:
+            self._sum_lanes.launch()
 
     def step(self, state: State, control: Control, dt: float | None = None, n: int = 1):
         """Advance ``state`` by ``n`` steps of ``dt`` (the solver's step; another is
@@ -603,7 +631,7 @@ class Solver:
         reached = int(state.step.numpy()[0])   # the halted step's first half is done
         self.rebuild_neighbors(state)
         self._bind(state, control)
-        self._forces.launch()
+        self._launch_forces()
         self._end.launch()
         self.resumed += 1
         return reached

@@ -196,7 +196,7 @@ def test_dimer_impact_on_a_wall_matches_an_independent_integration():
 
 
 # ----------------------------------------------------------------------------- beds
-def clump_bed(shape, n, seed, law=None, duration=0.35, worlds=1):
+def clump_bed(shape, n, seed, law=None, duration=0.35, worlds=1, **solver_options):
     rng = np.random.default_rng(seed)
     d = np.full(n, 2e-3)
     b = ModelBuilder()
@@ -208,7 +208,7 @@ def clump_bed(shape, n, seed, law=None, duration=0.35, worlds=1):
                     orientations=clumps.random_quaternions(n, rng),
                     walls=[Wall.plane([0, 0, 0], [0, 0, 1]),
                            Wall.cylinder([0, 0, 0], [0, 0, 1], radius, 0.2)])
-    sim = Simulation(b.finalize())
+    sim = Simulation(b.finalize(), **solver_options)
     sim.run(duration)
     return sim
 
@@ -275,6 +275,11 @@ def test_clump_worlds_are_deterministic_and_independent_of_the_batch():
     half.step(alone.steps - alone.steps // 2)
     assert np.array_equal(half.positions(0), alone.positions(0))
     assert np.array_equal(half.bodies(1)["positions"], kept)
+    # the force kernel's lanes (Solver ``lanes``) are added up before the bodies' sums
+    split = clump_bed(shape, 40, 3, duration=0.05, precision="float64", lanes=4)
+    one = clump_bed(shape, 40, 3, duration=0.05, precision="float64")
+    assert np.abs(split.positions() - one.positions()).max() < 1e-12 * np.abs(
+        one.positions()).max()
 
 
 # ----------------------------------------------------------------------------- twins

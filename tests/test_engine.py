@@ -216,6 +216,36 @@ def test_retired_worlds_leave_the_launches_and_the_others_run_as_before(graph):
     assert small.state.launch == small.model.n_particles and small.state.order.shape[0] == 0
 
 
+def test_lanes_split_each_particle_over_threads_and_agree_to_round_off():
+    """``lanes`` threads per particle in the force kernel (each lane a strided share of
+    the neighbour slots and walls, the lanes then added in order): in float64 the forces,
+    spins and positions after 100 steps (before the bed's chaos amplifies round-off)
+    agree with one lane's to 1e-14; in float32 each number of lanes is deterministic,
+    batched worlds equal worlds alone, graphs equal launches, and retired worlds leave
+    the others' trajectories bitwise unchanged."""
+    one = _run_worlds([0, 1], steps=100, precision="float64")
+    assert one.contact_counts().sum() > 0
+    for lanes in (2, 4, 8):
+        split = _run_worlds([0, 1], steps=100, precision="float64", lanes=lanes)
+        for read in ("forces", "spins", "positions"):
+            a, b = getattr(one, read)(), getattr(split, read)()
+            assert np.abs(a - b).max() <= 1e-14 * np.abs(a).max(), (lanes, read)
+    together = _run_worlds([0, 1, 2], steps=600, lanes=4)
+    alone = _run_worlds([1], steps=600, lanes=4)
+    assert np.array_equal(together.positions(1), alone.positions(0))
+    launched = _run_worlds([0, 1, 2], steps=600, lanes=4, graph=False)
+    assert np.array_equal(launched.positions(), together.positions())
+    sim = _worlds([0, 1, 2], lanes=4, relaunch_idle=0)
+    sim.step(300)
+    sim.retire_worlds([0, 2])
+    assert sim.state.launch == 300
+    sim.step(300)
+    assert np.array_equal(sim.positions(1), together.positions(1))
+    assert not sim.forces(0).any()
+    with pytest.raises(ValueError, match=r"lanes must be one of \(1, 2, 4, 8\), got 3"):
+        _worlds([0], lanes=3)
+
+
 def test_same_seed_same_result_and_history_survives_rebuilds():
     a = _run_worlds([2])
     b = _run_worlds([2])
