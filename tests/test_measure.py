@@ -337,6 +337,40 @@ def test_heap_flank_angle_differs_from_the_triangle_on_a_rounded_heap():
     assert res["flank_angle_deg"] > res["angle_deg"] + 5.0
 
 
+def test_flank_line_angles_of_many_profiles_equal_line_fits_one_by_one():
+    """The closed-form flank fits of many profiles at once equal np.polyfit lines fitted
+    to each side's band of each profile in turn (to round-off), with NaN where a profile
+    is empty or no side has two points in its band."""
+    rng = np.random.default_rng(3)
+    u = np.linspace(-0.02, 0.02, 81)
+    apex = rng.uniform(-0.01, 0.01, (6, 5))
+    slope = rng.uniform(0.2, 1.5, (6, 5, 1))
+    h = np.clip(0.012 - slope * np.abs(u - apex[..., None]), 0, None)
+    h += rng.normal(0, 2e-4, h.shape) * (h > 0)
+    h[0, 0] = 0.0                                   # empty
+    h[0, 1] = np.where(np.arange(81) == 40, 0.01, 0.0)  # one column: no flank
+    h[0, 2] = np.where(u > 0, 0.01 * (1 - u / 0.02), 0.0)  # a one-sided ramp
+    angles = measure.flank_line_angles(u, h)
+    assert angles.shape == (6, 5) and np.isnan(angles[0, :2]).all()
+    for idx in np.ndindex(6, 5):
+        if idx in ((0, 0), (0, 1)):
+            continue
+        p = h[idx]
+        top, peak = p.max(), int(np.argmax(p))
+        slopes = []
+        for side in (slice(0, peak + 1), slice(peak, len(p))):
+            band = (p[side] >= 0.2 * top) & (p[side] <= 0.8 * top)
+            if band.sum() >= 2:
+                slopes.append(abs(np.polyfit(u[side][band], p[side][band], 1)[0]))
+        expected = math.degrees(math.atan(np.mean(slopes)))
+        assert angles[idx] == pytest.approx(expected, abs=1e-9)
+        assert measure.flank_line_angle(u, p) == angles[idx]
+    with pytest.raises(ValueError, match="empty"):
+        measure.flank_line_angle(u, h[0, 0])
+    with pytest.raises(ValueError, match="no flank points"):
+        measure.flank_line_angle(u, h[0, 1])
+
+
 def test_heap_silhouette_single_sphere():
     r = 0.003
     res = 20000.0

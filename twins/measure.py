@@ -141,6 +141,7 @@ __all__ = [
     "silhouette_profile",
     "gaussian_profile_angle",
     "flank_line_angle",
+    "flank_line_angles",
     "edge_band_angle",
     "heap_angle",
     "mass_flow_rate",
@@ -888,17 +889,8 @@ def heap_angle(positions, radii, n_views=16, base_diameter=0.040, px_per_m=20000
     for k, th in enumerate(views if height > 0 else ()):
         img = heap_silhouette(p[over], r[over], th, b, res, height=height)
         areas[k] = img.sum() * pix_area
-        flanks[k] = _flank_or_nan(*silhouette_profile(img, res, b))
+        flanks[k] = flank_line_angles(*silhouette_profile(img, res, b))
     return _heap_result(areas, flanks, views, height, res, b)
-
-
-def _flank_or_nan(u, height) -> float:
-    """:func:`flank_line_angle` of a view's outline, NaN where it has no flank between 20
-    and 80 % of its height."""
-    try:
-        return flank_line_angle(u, height)
-    except ValueError:
-        return float("nan")
 
 
 def _heap_result(areas, flanks, views, height, res, b) -> dict:
@@ -1030,7 +1022,7 @@ def heap_angles(heaps, n_views=16, base_diameter=0.040, px_per_m=20000.0,
         if heights[k] > 0:
             areas = filled[k].sum(axis=1) * pix_area
             profile = np.where(top[k] >= 0, (rows[k] - top[k]) / res, 0.0)
-            flanks = np.array([_flank_or_nan(u, h) for h in profile])
+            flanks = flank_line_angles(u, profile)
         out.append(_heap_result(areas, flanks, views, heights[k], res, b))
     return out
 
@@ -1491,25 +1483,43 @@ def gaussian_profile_angle(u, height) -> dict:
             "w": float(abs(w)), "xc": float(xc)}
 
 
+def flank_line_angles(u, heights, lo: float = 0.2, hi: float = 0.8) -> np.ndarray:
+    """:func:`flank_line_angle` of many profiles at once: ``heights`` (..., n) over the
+    same columns ``u`` (n); NaN where a profile is empty or has no flank points.  Each
+    side's line is the least-squares fit in closed form (centred sums), which equals
+    ``np.polyfit``'s to round-off."""
+    u = np.asarray(u, float)
+    h = np.asarray(heights, float)
+    top = h.max(axis=-1, keepdims=True)
+    apex = np.argmax(h, axis=-1)[..., None]
+    column = np.arange(h.shape[-1])
+    band = (h >= lo * top) & (h <= hi * top) & (top > 0)
+    total = np.zeros(h.shape[:-1])
+    sides = np.zeros(h.shape[:-1])
+    with np.errstate(invalid="ignore", divide="ignore"):
+        for side in (column <= apex, column >= apex):
+            pick = band & side
+            n = pick.sum(axis=-1)
+            du = np.where(pick, u - (np.where(pick, u, 0.0).sum(-1) / n)[..., None], 0.0)
+            dh = np.where(pick, h - (np.where(pick, h, 0.0).sum(-1) / n)[..., None], 0.0)
+            slope = np.abs((du * dh).sum(-1) / (du * du).sum(-1))
+            fits = n >= 2
+            total += np.where(fits, slope, 0.0)
+            sides += fits
+        return np.where(sides > 0, np.degrees(np.arctan(total / sides)), np.nan)
+
+
 def flank_line_angle(u, height, lo: float = 0.2, hi: float = 0.8) -> float:
     """The angle [deg] of straight lines fitted to both flanks of a profile, where the
     height lies between ``lo`` and ``hi`` of its maximum (the mean of the two sides'
     |slope|)."""
-    u = np.asarray(u, float)
     h = np.asarray(height, float)
-    top = h.max()
-    if not top > 0:
+    if not h.max() > 0:
         raise ValueError("the profile is empty")
-    apex = int(np.argmax(h))
-    slopes = []
-    for side in (slice(0, apex + 1), slice(apex, len(h))):
-        us, hs = u[side], h[side]
-        band = (hs >= lo * top) & (hs <= hi * top)
-        if band.sum() >= 2:
-            slopes.append(abs(np.polyfit(us[band], hs[band], 1)[0]))
-    if not slopes:
+    angle = float(flank_line_angles(u, h, lo, hi))
+    if math.isnan(angle):
         raise ValueError("no flank points between the given fractions of the height")
-    return math.degrees(math.atan(float(np.mean(slopes))))
+    return angle
 
 
 def edge_band_angle(u, height, half_base: float, near: float, far: float) -> float:
