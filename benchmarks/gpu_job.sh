@@ -24,8 +24,9 @@
 #   kernels-N[-L] (benchmarks/step_kernels.py: a heap batch's step, kernel by kernel,
 #   with 1 and L lanes);
 #   hidden-CASE (benchmarks/hidden_mechanisms.py with the heap at small and the drum at
-#   tiny-long, --suggest, resumable from its cache); mcc-SERIES-PRESET (demwarp diagnose
-#   of examples/mcc, mu_r and CED free, 45 rpm held out, resumable).  Tasks joined by
+#   tiny-long, --suggest --follow, resumable from its cache); mcc-SERIES-PRESET (demwarp
+#   diagnose of examples/mcc, mu_r and CED free, the highest speed held out: 45 rpm, 60
+#   for coexsist; resumable).  Tasks joined by
 #   commas ("A,B") run at the same time on the one card.
 #   Each group runs in what is left of the budget [s].  Everything is written under
 #   /root/runs and packed into $OUT/runs.tgz after each group (so a call cut short still
@@ -85,11 +86,11 @@ task() {  # task T LEFT: one task, its log in /root/runs/logs/T.log
         timeout $LEFT python3 benchmarks/profile_twin.py --device cuda --preset tiny \
         --samples $N --twins $TW) > $L 2>&1 ;;
     hidden-*) timeout $LEFT python3 benchmarks/hidden_mechanisms.py --case ${T#hidden-} \
-        --device cuda --preset heap=small,drum=tiny-long --suggest \
+        --device cuda --preset heap=small,drum=tiny-long --suggest --follow \
         --out /root/runs/hidden-small > $L 2>&1 ;;
-    mcc-*) IFS=- read -r _ S P <<< "$T"
+    mcc-*) IFS=- read -r _ S P <<< "$T"; H=45; [ "$S" = coexsist ] && H=60
       timeout $LEFT python3 -m studies.cli diagnose examples/mcc/mcc_drum.toml --twin drum \
-        --series $S --preset $P --free mu_r ced --holdout rpm=45 --device cuda \
+        --series $S --preset $P --free mu_r ced --holdout rpm=$H --device cuda \
         --out /root/runs/mcc-$S-$P > $L 2>&1 ;;
     study-*) IFS=- read -r _ TW B P N <<< "$T"; P=${P:-tiny}
       timeout $LEFT python3 -m studies.cli study run jenkins2024 --twin $TW --preset $P \

@@ -1,6 +1,6 @@
 """The spec's hidden-effect tests (discrepancy.md section 6) with two instruments, for a GPU.
 
-    python benchmarks/hidden_mechanisms.py --case cohesion_range [--device cuda] [--out DIR] [--suggest]
+    python benchmarks/hidden_mechanisms.py --case cohesion_range [--device cuda] [--out DIR] [--suggest] [--follow]
     python benchmarks/hidden_mechanisms.py --summary --out DIR
 
 "Measured" data come from the twins themselves with one hidden extension switched on
@@ -17,7 +17,12 @@ held-out error before and after.  Measured on an H200 with the drum at ``tiny`` 
 images; benchmarks/RESULTS.md): its seed spread hid the mechanisms and only the
 cohesion-range case was detected; ``tiny-long`` (24 images) lowers that spread to
 0.7-1.6 deg, and with it (H100) rolling damping is detected but tied with air drag, while
-cohesion range gets no strong evidence and wall friction 0.4 goes undetected.
+cohesion range gets no strong evidence and wall friction 0.4 goes undetected.  With the
+heap at ``small`` (H200, 2026-12-24): no mechanism named and no claim on the nulls; four
+leave no significant misfit (mu_r absorbs them, 0.07-0.38 against the true 0.15), and
+cohesion range and the size distribution's width are detected but taken for the width
+and for shape.  ``--follow`` then measures the first suggested condition (the same truth,
+noise seed 5) and diagnoses again; the summary's last column is that outcome.
 """
 
 from __future__ import annotations
@@ -42,65 +47,111 @@ CASES = {
     "null_cohesive": ({}, 5000.0, None),
 }
 PRESETS = {"heap": "micro", "drum": "tiny-long"}
+HOLDOUT = ["lift_mm_s=80", "rpm=40"]
 
 
 def template():
     return discrepancy.heap_template() + discrepancy.instrument_template("drum", (10.0, 25.0, 40.0))
 
 
-def run_case(name: str, device, out: Path, suggest: bool = False, presets=None) -> dict:
+def _outcome(res: dict) -> dict:
+    """What a diagnosis named, with the evidence and the held-out errors."""
+    return {"chosen": res["chosen"],
+            "ranked_first": res["candidates"][0]["name"] if res["candidates"] else None,
+            "p_value_base": res["p_value_base"],
+            "chi2_per_dof_base": res["chi2_per_dof_base"],
+            "chi2_per_dof_extended": res.get("chi2_per_dof_extended"),
+            "heldout_error_base": res["heldout_error_base"],
+            "heldout_error_extended": res.get("heldout_error_extended"),
+            "candidates": [{k: c.get(k) for k in ("name", "delta_bic", "explained_share",
+                                                   "ambiguous_with")}
+                           for c in res["candidates"]],
+            "verdict": res["verdict"], "rejected": res["rejected"],
+            "effective": discrepancy.effective_notes(res["effective"],
+                                                     res["base"]["parameters"])}
+
+
+def run_case(name: str, device, out: Path, suggest: bool = False, presets=None,
+             follow: bool = False) -> dict:
+    """One case: its truth, the diagnosis (and with ``suggest`` the ranked extra
+    measurements); with ``follow`` the first suggestion is then "measured" too (the same
+    truth at its condition, noise seed 5) and the diagnosis rerun on both."""
     hidden, ced, expect = CASES[name]
     presets = dict(PRESETS, **(presets or {}))
     fixed = dict(discrepancy.DEFAULT_FIXED, ced=ced)
+    truth = dict(fixed, mu_r=0.15, **hidden)
     cache = out / "cache"
     t0 = time.perf_counter()
-    m = discrepancy.synthetic_measured(dict(fixed, mu_r=0.15, **hidden), preset=presets,
-                             template=template(), cache=cache / f"truth-{name}", device=device)
+    m = discrepancy.synthetic_measured(truth, preset=presets, template=template(),
+                                       cache=cache / f"truth-{name}", device=device)
     fwd = discrepancy.TwinForward(m, presets, fixed=fixed, cache=cache / name, device=device)
-    held = discrepancy.parse_holdout(m, ["lift_mm_s=80", "rpm=40"])
+    held = discrepancy.parse_holdout(m, HOLDOUT)
     res = discrepancy.diagnose(m, fwd, free=["mu_r"], holdout=held, n_rep=3, n_probe=2)
-    if suggest:
+    if suggest or follow:
         res["suggestions"] = discrepancy.suggest_measurements(m, fwd, res)
     discrepancy.write_report(m, res, out / name)
-    first = res["candidates"][0]["name"] if res["candidates"] else None
     row = {"case": name, "presets": presets, "hidden": hidden, "expected": expect,
-           "chosen": res["chosen"],
-           "ranked_first": first, "p_value_base": res["p_value_base"],
-           "chi2_per_dof_base": res["chi2_per_dof_base"],
-           "chi2_per_dof_extended": res.get("chi2_per_dof_extended"),
-           "heldout_error_base": res["heldout_error_base"],
-           "heldout_error_extended": res.get("heldout_error_extended"),
-           "candidates": [{k: c.get(k) for k in ("name", "delta_bic", "explained_share",
-                                                  "ambiguous_with")}
-                          for c in res["candidates"]],
-           "verdict": res["verdict"], "rejected": res["rejected"],
-           "effective": discrepancy.effective_notes(res["effective"], res["base"]["parameters"]),
-           "suggestion": res["suggestions"]["verdict"] if suggest else None,
-           "simulated": fwd.n_simulated,
-           "wall_s": round(time.perf_counter() - t0, 1)}
+           **_outcome(res),
+           "suggestion": res["suggestions"]["verdict"] if suggest or follow else None,
+           "simulated": fwd.n_simulated}
+    if follow:
+        row["followed"] = _follow(name, truth, m, fwd, res, presets, cache, out, device)
+    row["wall_s"] = round(time.perf_counter() - t0, 1)
     (out / f"{name}.json").write_text(json.dumps(row, indent=1, default=str))
     return row
 
 
+def _follow(name, truth, m, fwd, res, presets, cache, out, device) -> dict:
+    """The first suggested measurement of ``res`` added to the data and the case
+    diagnosed again (its report in ``out/NAME-followed``)."""
+    options = [o for o in res["suggestions"]["options"] if o["measurable"]]
+    if not options:
+        return {"measurement": None}
+    first = options[0]
+    extra = discrepancy.synthetic_measured(
+        truth, preset=presets, noise_seed=5, device=device,
+        template=discrepancy.instrument_template(first["instrument"], [first["value"]],
+                                                 first["measures"]),
+        cache=cache / f"truth-{name}-followed")
+    both = m + extra
+    res2 = discrepancy.diagnose(both, fwd.for_observations(both), free=["mu_r"],
+                                holdout=discrepancy.parse_holdout(both, HOLDOUT), n_rep=3,
+                                n_probe=2)
+    discrepancy.write_report(both, res2, out / f"{name}-followed")
+    return {"measurement": first["label"], **_outcome(res2)}
+
+
+def _named(expected, r: dict) -> bool:
+    """Whether a diagnosis got the case right: no claim on a null; else the hidden
+    mechanism first, the misfit detected and the held-out error lowered."""
+    if expected is None:
+        return r["chosen"] is None
+    return (r["ranked_first"] == expected and r["p_value_base"] < 0.01
+            and (r["heldout_error_extended"] or 1e9) < r["heldout_error_base"])
+
+
 def summary(out: Path) -> str:
     lines = ["| hidden | expected | ranked first | chosen | p base | chi2/dof base -> ext | "
-             "held-out base -> ext | ok |", "|---|---|---|---|---|---|---|---|"]
+             "held-out base -> ext | ok | with the first suggestion: measured, first, "
+             "chosen, ok |", "|---|---|---|---|---|---|---|---|---|"]
     for name in CASES:
         f = out / f"{name}.json"
         if not f.exists():
-            lines.append(f"| {name} | not run | | | | | | |")
+            lines.append(f"| {name} | not run | | | | | | | |")
             continue
         r = json.loads(f.read_text())
-        ok = (r["chosen"] is None) if r["expected"] is None else (
-            r["ranked_first"] == r["expected"] and r["p_value_base"] < 0.01
-            and (r["heldout_error_extended"] or 1e9) < r["heldout_error_base"])
         ext = r["chi2_per_dof_extended"]
         hx = r["heldout_error_extended"]
+        then = r.get("followed")
+        after = "" if not then or then["measurement"] is None else (
+            f"{then['measurement']}, {then['ranked_first']}, {then['chosen']}, "
+            f"{'yes' if _named(r['expected'], then) else 'NO'}")
         lines.append(
             f"| {name} | {r['expected']} | {r['ranked_first']} | {r['chosen']} | "
             f"{r['p_value_base']:.2g} | {r['chi2_per_dof_base']:.2f} -> "
             f"{'-' if ext is None else f'{ext:.2f}'} | {r['heldout_error_base']:.2f} -> "
-            f"{'-' if hx is None else f'{hx:.2f}'} | {'yes' if ok else 'NO'} |")
+            f"{'-' if hx is None else f'{hx:.2f}'} | "
+            f"{'yes' if _named(r['expected'], r) else 'NO'} | {after} |")
     return "\n".join(lines)
 
 
@@ -114,12 +165,15 @@ def main(argv=None):
                    help="INSTRUMENT=PRESET,... replacing the defaults heap=micro,drum=tiny-long")
     p.add_argument("--suggest", action="store_true",
                    help="also rank the measurements that would separate the top models")
+    p.add_argument("--follow", action="store_true",
+                   help="then measure the first suggestion too and diagnose again")
     a = p.parse_args(argv)
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     if a.case:
         presets = dict(item.split("=", 1) for item in a.preset.split(",") if item)
-        r = run_case(a.case, a.device, out, suggest=a.suggest, presets=presets)
+        r = run_case(a.case, a.device, out, suggest=a.suggest, presets=presets,
+                     follow=a.follow)
         print(json.dumps({k: r[k] for k in ("case", "ranked_first", "chosen", "wall_s")}))
     print(summary(out))
 

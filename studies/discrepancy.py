@@ -35,7 +35,9 @@ output folder, so an interrupted run repeats nothing that had finished):
    misfit is significant (p < ``alpha``), its Delta BIC is below -6 (strong evidence)
    and it lowers the leave-one-out error; otherwise "no extension warranted".  Others
    within 2 of its Delta BIC are named as indistinguishable by these data, however weak
-   the best one's own evidence.  Candidates that the free base parameters would absorb
+   the best one's own evidence; a chosen one's verdict also names those within 6 as not
+   excluded (the data favour the chosen one without strong evidence against them).
+   Candidates that the free base parameters would absorb
    (their responses nearly along the parameters') make those parameters *effective*
    values, and the report says so (:func:`effective_parameters`).
 4. **Extend and measure the gain** (:func:`diagnose`): the chosen extension and the base
@@ -1077,6 +1079,14 @@ def _verdict(rows, chosen, rejected, base: Calibration, ext: Calibration, alpha)
     if rivals:
         out += (f"; {', '.join(rivals)} fit(s) the data almost as well (Delta BIC within "
                 f"{AMBIGUOUS_DELTA_BIC:g}): these data cannot tell them apart")
+    behind = [(r["name"], r["delta_bic"] - chosen["delta_bic"]) for r in rows
+              if r["name"] != chosen["name"] and r["name"] not in gone
+              and AMBIGUOUS_DELTA_BIC <= r["delta_bic"] - chosen["delta_bic"]
+              < -STRONG_DELTA_BIC]
+    if behind:
+        out += (f"; {', '.join(f'{n} ({gap:.1f} behind)' for n, gap in behind)} not "
+                f"excluded: strong evidence against would take {-STRONG_DELTA_BIC:g}, so a "
+                "measurement that separates them decides (diagnose --suggest)")
     if rejected:
         out += f"; {dropped}"
     if ext.p_value < alpha:

@@ -21,6 +21,7 @@ is still the one chosen: a statistical workflow, not an oracle.
 
 import json
 import zlib
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -212,6 +213,26 @@ def test_a_rival_within_2_is_named_however_weak():
     assert chosen is None and -6 < rows[0]["delta_bic"] < 0
     names = {rows[0]["name"], *rows[0]["ambiguous_with"]}
     assert {"wall friction", "EPSD rolling damping"} <= names
+
+
+def test_a_chosen_extension_names_the_rivals_it_does_not_exclude():
+    """The chosen candidate's verdict names a rival within 2 as indistinguishable and one
+    2 to 6 behind as not excluded (the size-distribution case at heap ``small``: shape
+    chosen with the true width 3.1 behind); one 6 or more behind is not named."""
+    rows = [{"name": "particle shape (aspect ratio)", "parameter": "aspect_ratio",
+             "delta_bic": -13.2},
+            {"name": "wall friction", "parameter": "wall_friction", "delta_bic": -11.5},
+            {"name": "size distribution width", "parameter": "psd_width", "delta_bic": -10.1},
+            {"name": "cohesion range", "parameter": "cohesion_range", "delta_bic": -3.6}]
+    base = SimpleNamespace(p_value=6e-4)
+    ext = SimpleNamespace(params={"aspect_ratio": 1.197}, stderr=np.array([0.01, 0.018]),
+                          p_value=0.3, surface=None)
+    text = discrepancy._verdict(rows, rows[0], [], base, ext, 0.01)
+    assert text.startswith("particle shape (aspect ratio) (aspect_ratio = 1.197 +- 0.018 "
+                           "after recalibration) explains the misfit best")
+    assert "wall friction fit(s) the data almost as well" in text
+    assert "size distribution width (3.1 behind) not excluded" in text
+    assert "cohesion range" not in text
 
 
 def test_an_extension_that_worsens_the_heldout_prediction_is_not_the_cause():
