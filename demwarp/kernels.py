@@ -15,7 +15,9 @@ that do nothing: empty (every particle, thread k for particle k) until retired w
 fill much of the launch, then only the running worlds' (``Solver.retire_worlds``).
 Thread 0 keeps the clock (and the build counter), so a launch always has one thread at
 least.  Each particle's arithmetic is the same as with one thread per particle, so the
-trajectories are too.
+trajectories are too.  The force kernel may also give each particle several threads
+(``lanes``, :func:`contact_kernel`), each summing its share of the neighbours and walls,
+added in lane order by ``sum_lanes``: still a fixed order, without atomics.
 
 Rigid clumps (:mod:`demwarp.clumps`) are bodies of member spheres: the force kernel
 works on the members (members of one body are never neighbours), ``clump_end`` sums each
