@@ -93,12 +93,19 @@ def run_case(name: str, device, out: Path, suggest: bool = False, presets=None,
     row = {"case": name, "presets": presets, "hidden": hidden, "expected": expect,
            **_outcome(res),
            "suggestion": res["suggestions"]["verdict"] if suggest or follow else None,
-           "simulated": fwd.n_simulated}
+           "simulated": fwd.n_simulated,     # by this process's diagnosis; the rest cached
+           "pairs_in_cache": _pairs(cache / name)}
     if follow:
         row["followed"] = _follow(name, truth, m, fwd, res, presets, cache, out, device)
     row["wall_s"] = round(time.perf_counter() - t0, 1)
     (out / f"{name}.json").write_text(json.dumps(row, indent=1, default=str))
     return row
+
+
+def _pairs(folder: Path) -> int:
+    """(set, seed) pairs simulated into a case's cache so far, in every run of it."""
+    f = folder / "simulations.jsonl"
+    return len(f.read_text().splitlines()) if f.exists() else 0
 
 
 def _follow(name, truth, m, fwd, res, presets, cache, out, device) -> dict:

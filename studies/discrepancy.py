@@ -62,6 +62,7 @@ switched on, plus stated noise) and :func:`heap_template`.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import math
@@ -128,7 +129,41 @@ CANDIDATES = (
 
 
 # ------------------------------------------------------------------------ forward model
+KEY_DIGITS = 10
+"""Significant digits of the floats in a cache key: values computed with transcendental
+functions (a log-normal size distribution's fractions) can differ in their last bits
+from one machine's libraries to another's, and a copied cache must still be found."""
+
+
+def _canonical(obj):
+    """``obj`` as plain JSON for a cache key: dataclasses as their type and fields,
+    sequences as lists, floats rounded to :data:`KEY_DIGITS` significant digits."""
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        return {"type": type(obj).__name__,
+                **{f.name: _canonical(getattr(obj, f.name)) for f in dataclasses.fields(obj)}}
+    if isinstance(obj, dict):
+        return {str(k): _canonical(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple, np.ndarray)):
+        return [_canonical(v) for v in obj]
+    if isinstance(obj, (bool, np.bool_)):
+        return bool(obj)
+    if isinstance(obj, (int, np.integer)):
+        return int(obj)
+    if isinstance(obj, (float, np.floating)):
+        x = float(obj)
+        return float(f"{x:.{KEY_DIGITS}g}") if math.isfinite(x) else str(x)
+    if obj is None or isinstance(obj, str):
+        return obj
+    return str(obj)
+
+
 def _key(obj) -> str:
+    return hashlib.sha1(json.dumps(_canonical(obj), sort_keys=True).encode()).hexdigest()
+
+
+def _legacy_key(obj) -> str:
+    """The key of caches written before 2026-12-24 (floats as their exact repr): still
+    read, so that those caches continue on the machine type that wrote them."""
     return hashlib.sha1(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()
 
 
@@ -215,9 +250,8 @@ class TwinForward:
     def seconds_per_world(self, inst, sets, seeds) -> float:
         """Mean wall time of one world of ``inst`` in the batches that simulated these
         (set, seed) pairs (from the cache, so a rerun still knows it); NaN if unknown."""
-        t = [self._cache[k].get("wall_s") for k in
-             (self._pair_key(inst, self.parameters(p), sd) for p in sets for sd in seeds)
-             if k in self._cache]
+        rows = (self._cached(inst, self.parameters(p), sd) for p in sets for sd in seeds)
+        t = [row.get("wall_s") for row in rows if row is not None]
         t = [x for x in t if x is not None]
         n = max(1, len(self._run_conditions(inst)))
         return float(np.mean(t)) / n if t else float("nan")
@@ -234,8 +268,19 @@ class TwinForward:
         return values
 
     def _pair_key(self, inst, params, seed):
-        return _key([inst, self.presets[inst], params, int(seed),
-                     self.measured.condition_values(inst)])
+        return _key(self._pair(inst, params, seed))
+
+    def _pair(self, inst, params, seed):
+        return [inst, self.presets[inst], params, int(seed),
+                self.measured.condition_values(inst)]
+
+    def _cached(self, inst, params, seed):
+        """The cached row of a (set, seed) pair, or None: under its key, or under the
+        key of a cache written before keys were rounded."""
+        row = self._cache.get(self._pair_key(inst, params, seed))
+        if row is None:
+            row = self._cache.get(_legacy_key(self._pair(inst, params, seed)))
+        return row
 
     def __call__(self, sets, seeds) -> np.ndarray:
         sets = [self.parameters(s) for s in sets]
@@ -248,7 +293,7 @@ class TwinForward:
             for p in sets:
                 for sd in seeds:
                     k = self._pair_key(inst, p, sd)
-                    if k not in self._cache and k not in seen:
+                    if k not in seen and self._cached(inst, p, sd) is None:
                         todo.append((p, sd))
                         seen.add(k)
             if todo:
@@ -266,7 +311,7 @@ class TwinForward:
             conds = m.condition_values(inst)
             for i, p in enumerate(sets):
                 for j, sd in enumerate(seeds):
-                    row = self._cache[self._pair_key(inst, p, sd)]
+                    row = self._cached(inst, p, sd)
                     for o in np.flatnonzero(m.instrument == inst):
                         vals = row["values"][m.measure[o]]
                         cv = float(m.condition_value[o])

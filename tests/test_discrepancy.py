@@ -418,6 +418,37 @@ def test_holdout_parsing():
         discrepancy.parse_holdout(m, ["rpm=11"])
 
 
+def test_a_copied_cache_is_found_whatever_the_last_bits(tmp_path):
+    """A cache key rounds its floats to 10 significant digits: a preset whose values
+    differ in their last bits (another machine's libraries computing a log-normal size
+    distribution) finds the same simulations, a parameter that differs by 1e-6 does not,
+    and rows written under the older exact keys are still read."""
+    import dataclasses
+
+    m = discrepancy.heap_template()
+    params = dict(discrepancy.DEFAULT_FIXED, mu_r=0.15)
+    here = discrepancy.TwinForward(m, "micro", fixed=params, cache=tmp_path)
+    there = discrepancy.TwinForward(m, "micro", fixed=params)
+    preset = there.presets["heap"]
+    fractions = tuple(f * (1 + 2**-52) for f in preset.sizes.fractions)
+    there.presets["heap"] = dataclasses.replace(
+        preset, dt=preset.dt * (1 - 2**-52),
+        sizes=dataclasses.replace(preset.sizes, fractions=fractions))
+    assert there.presets["heap"] != preset
+    key = here._pair_key("heap", params, 7)
+    assert there._pair_key("heap", params, 7) == key
+    assert here._pair_key("heap", dict(params, mu_r=0.15 * (1 + 1e-6)), 7) != key
+    assert here._pair_key("heap", params, 8) != key
+    legacy = discrepancy._legacy_key(here._pair("heap", params, 7))
+    assert legacy != key
+    row = {"key": legacy, "values": {"angle_of_repose_deg": [30.0, 31.0]},
+           "instrument": "heap", "status": "ok", "wall_s": 2.0}
+    (tmp_path / "simulations.jsonl").write_text(json.dumps(row) + "\n")
+    again = discrepancy.TwinForward(m, "micro", fixed=params, cache=tmp_path)
+    assert again._cached("heap", params, 7)["values"] == row["values"]
+    assert again._cached("heap", params, 8) is None
+
+
 # ----------------------------------------------------------------- the twin itself
 @pytest.fixture(scope="module")
 def heap_cache(tmp_path_factory):
