@@ -62,7 +62,6 @@ switched on, plus stated noise) and :func:`heap_template`.
 
 from __future__ import annotations
 
-import dataclasses
 import hashlib
 import json
 import math
@@ -74,7 +73,7 @@ import numpy as np
 from scipy import optimize, stats
 
 from twins import TWINS
-from twins.common import DEFAULT_PARAMETERS, PARAMETER_NAMES, PARAMETERS
+from twins.common import DEFAULT_PARAMETERS, PARAMETER_NAMES, PARAMETERS, to_jsonable
 
 from .measured import MEASURES, Measured, psd_classes
 
@@ -135,30 +134,10 @@ functions (a log-normal size distribution's fractions) can differ in their last 
 from one machine's libraries to another's, and a copied cache must still be found."""
 
 
-def _canonical(obj):
-    """``obj`` as plain JSON for a cache key: dataclasses as their type and fields,
-    sequences as lists, floats rounded to :data:`KEY_DIGITS` significant digits."""
-    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
-        return {"type": type(obj).__name__,
-                **{f.name: _canonical(getattr(obj, f.name)) for f in dataclasses.fields(obj)}}
-    if isinstance(obj, dict):
-        return {str(k): _canonical(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple, np.ndarray)):
-        return [_canonical(v) for v in obj]
-    if isinstance(obj, (bool, np.bool_)):
-        return bool(obj)
-    if isinstance(obj, (int, np.integer)):
-        return int(obj)
-    if isinstance(obj, (float, np.floating)):
-        x = float(obj)
-        return float(f"{x:.{KEY_DIGITS}g}") if math.isfinite(x) else str(x)
-    if obj is None or isinstance(obj, str):
-        return obj
-    return str(obj)
-
-
 def _key(obj) -> str:
-    return hashlib.sha1(json.dumps(_canonical(obj), sort_keys=True).encode()).hexdigest()
+    """A pair's cache key: its inputs as JSON with floats to :data:`KEY_DIGITS` digits."""
+    return hashlib.sha1(json.dumps(to_jsonable(obj, KEY_DIGITS),
+                                   sort_keys=True).encode()).hexdigest()
 
 
 def _legacy_key(obj) -> str:

@@ -33,6 +33,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import functools
 import json
 import math
@@ -469,21 +470,29 @@ def make_record(twin: str, preset: Preset, parameters: dict, seed: int, *,
     return rec
 
 
-def to_jsonable(obj):
-    """Plain JSON types: numpy scalars and arrays to Python, NaN/inf to None."""
+def to_jsonable(obj, digits: int | None = None):
+    """Plain JSON types: numpy scalars and arrays to Python, NaN/inf to None.  With
+    ``digits``, floats are rounded to that many significant digits and dataclasses become
+    their type and fields: a form that last-bit differences do not change (cache keys)."""
+    if digits is not None and dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        return {"type": type(obj).__name__,
+                **{f.name: to_jsonable(getattr(obj, f.name), digits)
+                   for f in dataclasses.fields(obj)}}
     if isinstance(obj, dict):
-        return {str(k): to_jsonable(v) for k, v in obj.items()}
+        return {str(k): to_jsonable(v, digits) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
-        return [to_jsonable(v) for v in obj]
+        return [to_jsonable(v, digits) for v in obj]
     if isinstance(obj, np.ndarray):
-        return to_jsonable(obj.tolist())
+        return to_jsonable(obj.tolist(), digits)
     if isinstance(obj, (bool, np.bool_)):
         return bool(obj)
     if isinstance(obj, (int, np.integer)):
         return int(obj)
     if isinstance(obj, (float, np.floating)):
         v = float(obj)
-        return v if math.isfinite(v) else None
+        if not math.isfinite(v):
+            return None
+        return v if digits is None else float(f"{v:.{digits}g}")
     if obj is None or isinstance(obj, str):
         return obj
     return str(obj)
