@@ -282,6 +282,12 @@ def _scheduler(args, scheduler, device):
                                processes=True, dashboard_address=":0",
                                silence_logs=logging.ERROR)
         scheduler = Client(cluster)
+    if cluster is not None:
+        # an interrupt can land in the client's event loop while distributed cancels its
+        # own call, and tornado then logs that internal error as a traceback: the
+        # interrupt's one line is what the user needs (a batch's own failure still
+        # comes back as its future's exception)
+        logging.getLogger("tornado.application").setLevel(logging.CRITICAL)
     return scheduler, cluster, device
 
 
