@@ -33,12 +33,11 @@
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import functools
 import json
 import math
 import sys
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, field, fields, is_dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -474,10 +473,9 @@ def to_jsonable(obj, digits: int | None = None):
     """Plain JSON types: numpy scalars and arrays to Python, NaN/inf to None.  With
     ``digits``, floats are rounded to that many significant digits and dataclasses become
     their type and fields: a form that last-bit differences do not change (cache keys)."""
-    if digits is not None and dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+    if digits is not None and is_dataclass(obj) and not isinstance(obj, type):
         return {"type": type(obj).__name__,
-                **{f.name: to_jsonable(getattr(obj, f.name), digits)
-                   for f in dataclasses.fields(obj)}}
+                **{f.name: to_jsonable(getattr(obj, f.name), digits) for f in fields(obj)}}
     if isinstance(obj, dict):
         return {str(k): to_jsonable(v, digits) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
