@@ -73,7 +73,8 @@ import numpy as np
 from scipy import optimize, stats
 
 from twins import TWINS
-from twins.common import DEFAULT_PARAMETERS, PARAMETER_NAMES, PARAMETERS, to_jsonable
+from twins.common import (DEFAULT_PARAMETERS, KEY_DIGITS, PARAMETER_NAMES, PARAMETERS,
+                          to_jsonable)
 
 from .measured import MEASURES, Measured, psd_classes
 
@@ -128,12 +129,6 @@ CANDIDATES = (
 
 
 # ------------------------------------------------------------------------ forward model
-KEY_DIGITS = 10
-"""Significant digits of the floats in a cache key: values computed with transcendental
-functions (a log-normal size distribution's fractions) can differ in their last bits
-from one machine's libraries to another's, and a copied cache must still be found."""
-
-
 def _key(obj) -> str:
     """A pair's cache key: its inputs as JSON with floats to :data:`KEY_DIGITS` digits."""
     return hashlib.sha1(json.dumps(to_jsonable(obj, KEY_DIGITS),

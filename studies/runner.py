@@ -32,7 +32,7 @@ import xarray as xr
 
 from demwarp.simulation import resolve_device
 from twins import Twin, get_twin
-from twins.common import PARAMETERS
+from twins.common import KEY_DIGITS, PARAMETERS, to_jsonable
 
 from .designs import StudySpec
 
@@ -304,10 +304,17 @@ def _peak_memory(device) -> int | None:
 MANIFEST = "run.json"
 
 
-def _design_hash(X: np.ndarray, names, seeds) -> str:
+def _design_hash(X: np.ndarray, names, seeds, digits: int | None = KEY_DIGITS) -> str:
+    """The design's fingerprint in a study's manifest: its parameter names, samples (to
+    ``digits`` significant digits, so that a design of log-scaled levels computed by
+    another machine's libraries still resumes) and seeds.  ``digits=None`` gives the
+    exact-bytes fingerprint of manifests written before 2026-12-25, still accepted."""
     h = hashlib.sha1()
     h.update(json.dumps(list(names)).encode())
-    h.update(np.ascontiguousarray(X, dtype=np.float64).tobytes())
+    if digits is None:
+        h.update(np.ascontiguousarray(X, dtype=np.float64).tobytes())
+    else:
+        h.update(json.dumps(to_jsonable(np.asarray(X, dtype=np.float64), digits)).encode())
     h.update(np.ascontiguousarray(seeds, dtype=np.int64).tobytes())
     return h.hexdigest()
 
@@ -355,8 +362,9 @@ def _manifest(spec: StudySpec, preset: str, X, names, seeds) -> dict:
             "demwarp_version": demwarp.__version__, "git_commit": git_commit()}
 
 
-def _check_manifest(out: Path, manifest: dict) -> None:
-    """Refuse to resume into a folder that holds another study, naming what differs."""
+def _check_manifest(out: Path, manifest: dict, legacy_hash: str = "") -> None:
+    """Refuse to resume into a folder that holds another study, naming what differs
+    (a manifest's exact-bytes ``legacy_hash`` of the same design counts as the same)."""
     path = out / MANIFEST
     if not path.exists():
         if any((out / "batches").glob("*.nc")):
@@ -368,6 +376,8 @@ def _check_manifest(out: Path, manifest: dict) -> None:
     except (OSError, json.JSONDecodeError) as e:
         raise ValueError(f"{path} is unreadable ({e}); use a new --out folder") from None
     diffs = []
+    if legacy_hash and old.get("design_hash") == legacy_hash:
+        old["design_hash"] = manifest["design_hash"]
     for key in ("twin", "preset", "n_samples", "design_hash"):
         if old.get(key) != manifest[key]:
             diffs.append(f"{key} {old.get(key)!r} (this run: {manifest[key]!r})")
@@ -425,7 +435,7 @@ def run_study(spec: StudySpec, out_dir, *, preset: str | None = None, device: st
     if out.exists() and not out.is_dir():
         raise ValueError(f"--out {out} is a file, not a folder")
     if out.is_dir():
-        _check_manifest(out, manifest)
+        _check_manifest(out, manifest, _design_hash(X_all, names, seeds_all, digits=None))
     n = len(X_all) if limit is None else min(int(limit), len(X_all))
     (out / "batches").mkdir(parents=True, exist_ok=True)
     if not (out / MANIFEST).exists():

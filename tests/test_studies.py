@@ -128,6 +128,36 @@ def test_resume_into_a_folder_of_another_study_is_refused(fake, tmp_path):
     assert len(fake.read_text().splitlines()) == 8
 
 
+def test_a_design_computed_elsewhere_resumes_whatever_its_last_bits(fake, tmp_path,
+                                                                   monkeypatch):
+    """A study folder copied from another machine, whose libraries gave the design's
+    values in other last bits, resumes; so does one whose manifest holds the exact-bytes
+    fingerprint of before 2026-12-25.  A design that really differs is still refused."""
+    import json
+
+    out = tmp_path / "run"
+    runner.run_study(spec(n=8), out, batch_size=4, limit=4, progress=False)
+    table = runner.sample_table
+
+    def shifted(*a, **k):          # the same design, computed with other last bits
+        X, names, seeds = table(*a, **k)
+        return X * (1.0 + 4e-16), names, seeds
+
+    monkeypatch.setattr(runner, "sample_table", shifted)
+    runner.run_study(spec(n=8), out, batch_size=4, limit=6, progress=False)
+    manifest = out / runner.MANIFEST
+    old = json.loads(manifest.read_text())
+    X, names, seeds = shifted(spec(n=8))
+    old["design_hash"] = runner._design_hash(X, names, seeds, digits=None)
+    manifest.write_text(json.dumps(old))
+    runner.run_study(spec(n=8), out, batch_size=4, progress=False)
+    assert len(fake.read_text().splitlines()) == 8          # nothing computed twice
+    monkeypatch.setattr(runner, "sample_table", lambda *a, **k: (
+        table(*a, **k)[0] * 1.001, *table(*a, **k)[1:]))
+    with pytest.raises(ValueError, match="holds another study: design_hash"):
+        runner.run_study(spec(n=8), out, progress=False)
+
+
 def test_a_study_its_twin_cannot_run_is_refused_before_anything_runs(fake, tmp_path):
     base = spec(n=8).to_dict()
     bad = {

@@ -469,6 +469,13 @@ def make_record(twin: str, preset: Preset, parameters: dict, seed: int, *,
     return rec
 
 
+KEY_DIGITS = 10
+"""Significant digits of the floats in a cache key or a design's fingerprint: values
+computed with transcendental functions (a log-normal size distribution's fractions,
+log-scaled levels) can differ in their last bits from one machine's libraries to
+another's, and a copied cache or study folder must still be found."""
+
+
 def to_jsonable(obj, digits: int | None = None):
     """Plain JSON types: numpy scalars and arrays to Python, NaN/inf to None.  With
     ``digits``, floats are rounded to that many significant digits and dataclasses become
