@@ -66,6 +66,7 @@ import hashlib
 import json
 import math
 import time
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -137,7 +138,8 @@ def _key(obj) -> str:
 
 def _legacy_key(obj) -> str:
     """The key of caches written before 2026-12-24 (floats as their exact repr): still
-    read, so that those caches continue on the machine type that wrote them."""
+    read, so that those caches continue on the machine type that wrote them, and each row
+    read so is appended under its rounded key, after which the cache continues anywhere."""
     return hashlib.sha1(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()
 
 
@@ -199,6 +201,10 @@ class TwinForward:
                            progress=self.progress)
 
     def _run_instrument(self, inst: str, todo: list):
+        """Rows of the (set, seed) pairs ``todo``, simulated as one batch.  A batch that
+        the twin refuses to set up (a ValueError: particles that cannot be placed at
+        this preset) is split in halves until the sets it refuses are alone; their rows
+        hold NaN and ``status`` "failed: <the twin's reason>"."""
         twin, preset = self.twins[inst], self.presets[inst]
         conds = self.measured.condition_values(inst)
         sets = [p for p, _ in todo]
@@ -206,8 +212,21 @@ class TwinForward:
         t0 = time.perf_counter()
         conditions = None if twin.condition is None else \
             {twin.condition.name: self._run_conditions(inst)}
-        recs = twin.run_batch(sets, conditions=conditions, preset=preset, seeds=seeds,
-                              device=self.device)
+        try:
+            recs = twin.run_batch(sets, conditions=conditions, preset=preset, seeds=seeds,
+                                  device=self.device)
+        except ValueError as e:
+            distinct = list(dict.fromkeys(_key(p) for p in sets))
+            if len(distinct) > 1:
+                first = set(distinct[:len(distinct) // 2])
+                return (self._run_instrument(inst, [t for t in todo if _key(t[0]) in first])
+                        + self._run_instrument(inst, [t for t in todo
+                                                      if _key(t[0]) not in first]))
+            n = len(self._run_conditions(inst))
+            return [{"key": self._pair_key(inst, p, sd), "conditions": conds,
+                     "values": {m: [float("nan")] * n for m in MEASURES[inst]},
+                     "status": f"failed: {e}", "instrument": inst, "wall_s": None}
+                    for p, sd in todo]
         vals = [{m: twin.values(r, m) for m in MEASURES[inst]} for r in recs]
         self.wall_s += time.perf_counter() - t0
         self.n_simulated += len(todo)
@@ -230,6 +249,17 @@ class TwinForward:
         n = max(1, len(self._run_conditions(inst)))
         return float(np.mean(t)) / n if t else float("nan")
 
+    def failure(self, params: dict, seeds) -> str:
+        """Why the twins could not simulate this set at these seeds ("" if they could,
+        or have not been asked): the reason of its first failed pair."""
+        p = self.parameters(params)
+        for inst in self.twins:
+            for sd in seeds:
+                row = self._cached(inst, p, int(sd))
+                if row is not None and str(row.get("status", "")).startswith("failed: "):
+                    return f"{inst}: {row['status'][len('failed: '):]}"
+        return ""
+
     def _run_conditions(self, inst):
         """The condition values to simulate: the observations'; for an optional
         condition (the heap's lift speed) with observations that give none, also None
@@ -251,10 +281,21 @@ class TwinForward:
     def _cached(self, inst, params, seed):
         """The cached row of a (set, seed) pair, or None: under its key, or under the
         key of a cache written before keys were rounded."""
-        row = self._cache.get(self._pair_key(inst, params, seed))
+        key = self._pair_key(inst, params, seed)
+        row = self._cache.get(key)
         if row is None:
             row = self._cache.get(_legacy_key(self._pair(inst, params, seed)))
+            if row is not None:   # kept under its rounded key too: then found anywhere
+                row = self._cache[key] = dict(row, key=key)
+                self._append([row])
         return row
+
+    def _append(self, rows):
+        if self.cache_path is not None:
+            self.cache_path.parent.mkdir(parents=True, exist_ok=True)
+            with open(self.cache_path, "a") as fh:
+                for row in rows:
+                    fh.write(json.dumps(row) + "\n")
 
     def __call__(self, sets, seeds) -> np.ndarray:
         sets = [self.parameters(s) for s in sets]
@@ -277,11 +318,7 @@ class TwinForward:
                 rows = self._run_instrument(inst, todo)
                 for row in rows:
                     self._cache[row["key"]] = row
-                if self.cache_path is not None:
-                    self.cache_path.parent.mkdir(parents=True, exist_ok=True)
-                    with open(self.cache_path, "a") as fh:
-                        for row in rows:
-                            fh.write(json.dumps(row) + "\n")
+                self._append(rows)
             conds = m.condition_values(inst)
             for i, p in enumerate(sets):
                 for j, sd in enumerate(seeds):
@@ -658,8 +695,10 @@ def candidate_sensitivities(measured, forward, cal: Calibration, candidates=CAND
         progress(f"probing {len(sets)} candidate extensions")
     Y = forward(sets, list(range(n_probe)))
     base = forward([cal.params], list(range(n_probe)))[0]
-    return np.array([np.nanmean(Y[k] - base, axis=0) / (c.probe - c.null)
-                     for k, c in enumerate(candidates)])
+    with warnings.catch_warnings():   # a probe that gave nothing stays NaN (diagnose)
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return np.array([np.nanmean(Y[k] - base, axis=0) / (c.probe - c.null)
+                         for k, c in enumerate(candidates)])
 
 
 def _lsq(A, y):
@@ -1010,8 +1049,21 @@ def diagnose(measured: Measured, forward: TwinForward, *, free=("restitution", "
     base = calibrate(measured, forward, free, bounds, use=use, n_design=n_design,
                      n_rep=n_rep, progress=progress)
     r_base = base.residuals(measured)
+    probe_seeds = range(min(n_rep, n_probe))
     S = candidate_sensitivities(measured, forward, base, candidates,
-                                n_probe=min(n_rep, n_probe), progress=progress)
+                                n_probe=len(probe_seeds), progress=progress)
+    # a candidate whose probe gave nothing (its particles cannot be set up at this preset,
+    # or nothing measurable came out) is not ranked as if it had no effect
+    untested = []
+    for k, c in enumerate(candidates):
+        if not np.isfinite(S[k][use]).any():
+            why = getattr(forward, "failure", lambda *a: "")(
+                dict(base.params, **{c.parameter: c.probe}), probe_seeds)
+            untested.append({"name": c.name, "parameter": c.parameter, "reason": why or
+                             "its probe gave no measurable value at any calibration "
+                             "observation"})
+    keep = [k for k, c in enumerate(candidates) if c.name not in {u["name"] for u in untested}]
+    candidates, S = [candidates[k] for k in keep], S[keep]
     rows, chosen = rank_candidates(measured, base, S, candidates, alpha)
     hb, per_b = _errors(measured, base, held)
     ext, chosen, rejected = base, None, []
@@ -1049,7 +1101,9 @@ def diagnose(measured: Measured, forward: TwinForward, *, free=("restitution", "
         "rejected": rejected,
         "effective": effective_parameters(measured, base, S, candidates),
         "chosen": None if chosen is None else chosen["name"],
-        "verdict": _verdict(rows, chosen, rejected, base, ext, alpha),
+        "verdict": _verdict(rows, chosen, rejected, base, ext, alpha) + "".join(
+            f"; {u['name']} not tested ({u['reason']})" for u in untested),
+        "untested": untested,
         "extended": calibration_summary(ext) if chosen is not None else None,
         "chi2_per_dof_extended": ext.chi2_per_dof, "p_value_extended": ext.p_value,
         "residuals_extended": residual_table(measured, ext),
@@ -1634,6 +1688,8 @@ def write_report(measured: Measured, result: dict, out) -> list[Path]:
                          f"{c['loco_error']:.2f}" if np.isfinite(c["loco_error"]) else "n/a",
                          c["evidence"])
                         for c in result["candidates"]])
+    for u in result.get("untested", []):
+        lines.append(f"\n- Not tested: {u['name']} ({u['parameter']}): {u['reason']}.")
     for r in result["rejected"]:
         lines.append(f"\n- Not the cause: {r['name']} ({r['parameter']} = {r['value']:.4g} "
                      f"recalibrated) predicts the held-out observations worse, "

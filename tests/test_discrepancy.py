@@ -193,6 +193,38 @@ def test_analytic_hidden_mechanism_is_named(hidden, name):
     assert trend, "a missing mechanism leaves a trend along rpm"
 
 
+class ShapelessForward(AnalyticForward):
+    """The stand-in with a twin that cannot set up elongated particles (NaN, and why)."""
+
+    def __call__(self, sets, seeds):
+        out = super().__call__(sets, seeds)
+        out[[self.parameters(s).get("aspect_ratio", 1.0) > 1.0 for s in sets]] = np.nan
+        return out
+
+    def failure(self, params, seeds):
+        return "drum: could not place 278 particles" if params.get("aspect_ratio", 1) > 1 \
+            else ""
+
+
+def test_a_candidate_that_cannot_be_simulated_is_reported_not_ranked(tmp_path):
+    """Its probe gave nothing, so it is listed as not tested, with the twin's reason, in
+    the verdict and the report, instead of being ranked as a mechanism without effect;
+    the diagnosis still names the hidden one."""
+    m, _ = analytic_case({"wall_friction": 0.5})
+    res = discrepancy.diagnose(m, ShapelessForward(m, discrepancy.DEFAULT_FIXED),
+                               free=["mu_r", "mu_s"], n_rep=3)
+    assert res["chosen"] == "wall friction"
+    assert res["untested"] == [{"name": "particle shape (aspect ratio)",
+                                "parameter": "aspect_ratio",
+                                "reason": "drum: could not place 278 particles"}]
+    assert "aspect_ratio" not in [c["parameter"] for c in res["candidates"]]
+    assert len(res["candidates"]) == len(discrepancy.CANDIDATES) - 1
+    assert "particle shape (aspect ratio) not tested (drum: could not place" in res["verdict"]
+    discrepancy.write_report(m, res, tmp_path)
+    assert "Not tested: particle shape (aspect ratio) (aspect_ratio): drum: could not " \
+        "place 278 particles." in (tmp_path / "report.md").read_text()
+
+
 def test_a_rival_within_2_is_named_however_weak():
     """Two candidates with almost the same small effect: neither has strong evidence, and
     the best names the other as indistinguishable all the same."""
@@ -447,6 +479,48 @@ def test_a_copied_cache_is_found_whatever_the_last_bits(tmp_path):
     again = discrepancy.TwinForward(m, "micro", fixed=params, cache=tmp_path)
     assert again._cached("heap", params, 7)["values"] == row["values"]
     assert again._cached("heap", params, 8) is None
+    # the row read under its old key is now also under the rounded one: found elsewhere
+    elsewhere = discrepancy.TwinForward(m, "micro", fixed=params, cache=tmp_path)
+    elsewhere.presets["heap"] = there.presets["heap"]
+    assert elsewhere._cached("heap", params, 7)["values"] == row["values"]
+    assert len((tmp_path / "simulations.jsonl").read_text().splitlines()) == 2
+
+
+def test_a_set_the_twin_cannot_set_up_fails_alone_and_its_batch_runs(monkeypatch, tmp_path):
+    """A batch the twin refuses to set up (a ValueError, as the drum's "could not place
+    278 particles" for elongated clumps at a coarse preset) is split until the refused
+    set is alone: the other sets' pairs are simulated once each, the refused set's are
+    NaN with its reason, and a rerun from the cache asks the twin for nothing."""
+    import dataclasses
+
+    calls = []
+
+    def run_batch(sets, conditions=None, preset=None, seeds=0, device=None):
+        refused = any(s.get("aspect_ratio", 1.0) > 1.0 for s in sets)
+        calls.append((len(sets), refused))
+        if refused:
+            raise ValueError("could not place 278 particles without overlaps in the drum")
+        return [{"status": "ok", "mu_r": s["mu_r"]} for s in sets]
+
+    heap = discrepancy.TWINS["heap"]
+    monkeypatch.setitem(discrepancy.TWINS, "heap", dataclasses.replace(
+        heap, run_batch=run_batch, values=lambda r, m: [r["mu_r"]] * 2))
+    m = discrepancy.heap_template()
+    sets = [{"mu_r": 0.1}, {"mu_r": 0.2}, {"mu_r": 0.3, "aspect_ratio": 2.0}, {"mu_r": 0.4}]
+    fwd = discrepancy.TwinForward(m, "micro", cache=tmp_path)
+    Y = fwd(sets, [0, 1])
+    assert np.isnan(Y[2]).all()
+    np.testing.assert_array_equal(Y[[0, 1, 3]], np.array([0.1, 0.2, 0.4])[:, None, None]
+                                  * np.ones((3, 2, len(m))))
+    assert calls[0] == (8, True)
+    assert sum(n for n, refused in calls if not refused) == 6   # each good pair once
+    assert (2, True) in calls                       # the refused set alone, both seeds
+    assert "could not place 278" in fwd.failure(sets[2], [0, 1])
+    assert fwd.failure(sets[0], [0, 1]) == ""
+    again = discrepancy.TwinForward(m, "micro", cache=tmp_path)
+    n = len(calls)
+    np.testing.assert_array_equal(again(sets, [0, 1]), Y)
+    assert len(calls) == n and "heap: could not place" in again.failure(sets[2], [1])
 
 
 # ----------------------------------------------------------------- the twin itself

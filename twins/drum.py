@@ -477,12 +477,17 @@ def _pour_and_cut(sets, seeds, preset: DrumPreset, device):
 
     z50 = fill_level()
     b = ModelBuilder()
-    for params, seed in zip(sets, seeds):
+    for w, (params, seed) in enumerate(zip(sets, seeds)):
         rng = np.random.default_rng(seed)
         sizes = common.particle_sizes(preset, params)
         shape = common.particle_shape(params)
         d = sizes.sample(pour_count(sizes), rng)
-        x, q = clump_gas(d, shape, rng)
+        try:
+            x, q = clump_gas(d, shape, rng)
+        except ValueError as e:
+            raise ValueError(f"drum fill, world {w} (seed {seed}, aspect ratio "
+                             f"{params.get('aspect_ratio', 1.0):g}) at preset {preset.name}: "
+                             f"{e}") from None
         b.add_world(x, 0.5 * d, material=common.particle_material(preset, params),
                     law=common.contact_law(params),
                     wall_law=common.wall_law(params), body=common.body_forces(params),
