@@ -64,7 +64,7 @@ def _outcome(res: dict) -> dict:
             "heldout_error_base": res["heldout_error_base"],
             "heldout_error_extended": res.get("heldout_error_extended"),
             "candidates": [{k: c.get(k) for k in ("name", "delta_bic", "explained_share",
-                                                   "ambiguous_with")}
+                                                   "ambiguous_with", "detectable_beyond")}
                            for c in res["candidates"]],
             "verdict": res["verdict"], "rejected": res["rejected"],
             "effective": discrepancy.effective_notes(res["effective"],
@@ -139,17 +139,23 @@ def _named(expected, r: dict) -> bool:
 
 def summary(out: Path) -> str:
     lines = ["| hidden | expected | ranked first | chosen | p base | chi2/dof base -> ext | "
-             "held-out base -> ext | ok | with the first suggestion: measured, first, "
-             "chosen, ok |", "|---|---|---|---|---|---|---|---|---|"]
+             "held-out base -> ext | ok | the truth; strong evidence beyond | with the first "
+             "suggestion: measured, first, chosen, ok |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
     for name in CASES:
         f = out / f"{name}.json"
         if not f.exists():
-            lines.append(f"| {name} | not run | | | | | | | |")
+            lines.append(f"| {name} | not run | | | | | | | | |")
             continue
         r = json.loads(f.read_text())
         ext = r["chi2_per_dof_extended"]
         hx = r["heldout_error_extended"]
         then = r.get("followed")
+        truth = next((c for c in r["candidates"] if c["name"] == r["expected"]), None)
+        edge = "" if truth is None else "{}; {}".format(
+            ", ".join(f"{v:g}" for v in r["hidden"].values()),
+            "not recorded" if "detectable_beyond" not in truth else "out of range"
+            if truth["detectable_beyond"] is None else f"{truth['detectable_beyond']:.3g}")
         after = "" if not then or then["measurement"] is None else (
             f"{then['measurement']}, {then['ranked_first']}, {then['chosen']}, "
             f"{'yes' if _named(r['expected'], then) else 'NO'}")
@@ -158,7 +164,7 @@ def summary(out: Path) -> str:
             f"{r['p_value_base']:.2g} | {r['chi2_per_dof_base']:.2f} -> "
             f"{'-' if ext is None else f'{ext:.2f}'} | {r['heldout_error_base']:.2f} -> "
             f"{'-' if hx is None else f'{hx:.2f}'} | "
-            f"{'yes' if _named(r['expected'], r) else 'NO'} | {after} |")
+            f"{'yes' if _named(r['expected'], r) else 'NO'} | {edge} | {after} |")
     return "\n".join(lines)
 
 

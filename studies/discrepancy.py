@@ -779,12 +779,18 @@ def rank_candidates(measured: Measured, cal: Calibration, S: np.ndarray,
         loco = _loco(measured, use, Jw, rw, extra=np.nan_to_num(s))
         # the base parameters' linear refit beside it (parameter units: Jw = J / sigma)
         shift = _lsq(Jw, rw - a * np.nan_to_num(s)) if Jw.size else np.zeros(0)
+        # how far from the null, on the probe's side, the mechanism would have to be for
+        # these data to give strong evidence of it (linear in the probe's response, the
+        # free parameters refitted, noise-free): a^2 ss = log n - STRONG_DELTA_BIC
+        reach = math.sqrt((math.log(n) - STRONG_DELTA_BIC) / ss) if ss > 0 else math.inf
+        edge = c.null + math.copysign(reach, c.probe - c.null)
         rows.append({"name": c.name, "parameter": c.parameter, "value": float(theta_c),
                      "base_shift": dict(zip(cal.free, map(float, shift))),
                      "stderr": float(se), "null": c.null, "mechanism": c.mechanism,
                      "explained_share": float(share), "delta_chi2": float(-d_chi2),
                      "delta_aic": float(2 - d_chi2), "delta_bic": float(math.log(n) - d_chi2),
                      "loco_error": loco, "loco_error_base": loco_base,
+                     "detectable_beyond": float(edge) if lo <= edge <= hi else None,
                      "evidence": ""})
     rows.sort(key=lambda r: (r["delta_bic"], r["loco_error"]))
     p_base = float(stats.chi2.sf(chi2, max(cal.dof, 1)))
@@ -1682,12 +1688,18 @@ def write_report(measured: Measured, result: dict, out) -> list[Path]:
         lines += ["", f"**Series (on the base model):** {result['series']['verdict']}."]
     lines += ["", "## Candidate extensions", ""]
     lines += _md_table(["rank", "candidate", "parameter", "fitted", "Delta BIC", "LOCO error",
-                        "evidence"],
+                        "strong evidence beyond", "evidence"],
                        [(c["rank"], c["name"], c["parameter"],
                          f"{c['value']:.4g} +- {c['stderr']:.2g}", f"{c['delta_bic']:+.1f}",
                          f"{c['loco_error']:.2f}" if np.isfinite(c["loco_error"]) else "n/a",
+                         "out of range" if c.get("detectable_beyond") is None
+                         else f"{c['detectable_beyond']:.3g} (null {c['null']:g})",
                          c["evidence"])
                         for c in result["candidates"]])
+    lines += ["", "*Strong evidence beyond*: how far from its null value, on its probe's "
+              "side, each mechanism would have to be for these data to give Delta BIC < "
+              f"{STRONG_DELTA_BIC:g} (linear in the probe's response, the free parameters "
+              "refitted, without noise); a smaller amount is absorbed or lost in the noise."]
     for u in result.get("untested", []):
         lines.append(f"\n- Not tested: {u['name']} ({u['parameter']}): {u['reason']}.")
     for r in result["rejected"]:

@@ -225,6 +225,29 @@ def test_a_candidate_that_cannot_be_simulated_is_reported_not_ranked(tmp_path):
         "place 278 particles." in (tmp_path / "report.md").read_text()
 
 
+def test_the_strong_evidence_edge_predicts_what_the_data_can_detect(tmp_path):
+    """Each candidate row says how far from its null the mechanism would have to be for
+    these data to give strong evidence.  From the null case's data: wall friction 1.3
+    times that far is chosen with strong evidence, half as far is not strong (measured
+    2026-12-25: edge 0.857 from the null 1; Delta BIC -2.9 at half, -6.6 at 0.8 times,
+    -14.5 at 1.2 times)."""
+    m, fwd = analytic_case({})
+    res = discrepancy.diagnose(m, fwd, free=["mu_r", "mu_s"], n_rep=3)
+    edge = {c["name"]: c["detectable_beyond"] for c in res["candidates"]}
+    assert 0.5 < edge["wall friction"] < 1.0                     # below the null, 1
+    assert edge["wall cohesion"] > 0 and edge["cohesion range"] > 0
+    discrepancy.write_report(m, res, tmp_path)
+    assert "strong evidence beyond" in (tmp_path / "report.md").read_text()
+    t = edge["wall friction"]
+    far = discrepancy.diagnose(*analytic_case({"wall_friction": 1 - 1.3 * (1 - t)}),
+                               free=["mu_r", "mu_s"], n_rep=3)
+    near = discrepancy.diagnose(*analytic_case({"wall_friction": 1 - 0.5 * (1 - t)}),
+                                free=["mu_r", "mu_s"], n_rep=3)
+    row = lambda r: next(c for c in r["candidates"] if c["name"] == "wall friction")  # noqa: E731
+    assert far["chosen"] == "wall friction"
+    assert row(far)["delta_bic"] < discrepancy.STRONG_DELTA_BIC < row(near)["delta_bic"]
+
+
 def test_a_rival_within_2_is_named_however_weak():
     """Two candidates with almost the same small effect: neither has strong evidence, and
     the best names the other as indistinguishable all the same."""
