@@ -95,10 +95,12 @@ def run_case(name: str, device, out: Path, suggest: bool = False, presets=None,
            "suggestion": res["suggestions"]["verdict"] if suggest or follow else None,
            "simulated": fwd.n_simulated,     # by this process's diagnosis; the rest cached
            "pairs_in_cache": _pairs(cache / name)}
-    if follow:
-        row["followed"] = _follow(name, truth, m, fwd, res, presets, cache, out, device)
     row["wall_s"] = round(time.perf_counter() - t0, 1)
     (out / f"{name}.json").write_text(json.dumps(row, indent=1, default=str))
+    if follow:   # the row above is kept if this is cut short (a GPU call's time limit)
+        row["followed"] = _follow(name, truth, m, fwd, res, presets, cache, out, device)
+        row["wall_s"] = round(time.perf_counter() - t0, 1)
+        (out / f"{name}.json").write_text(json.dumps(row, indent=1, default=str))
     return row
 
 
