@@ -47,11 +47,25 @@ CASES = {
     "null_cohesive": ({}, 5000.0, None),
 }
 PRESETS = {"heap": "micro", "drum": "tiny-long"}
-HOLDOUT = ["lift_mm_s=80", "rpm=40"]
+HOLDOUT = {"heap": "lift_mm_s=80", "drum": "rpm=40"}
+INSTRUMENTS = ("heap", "drum")
 
 
-def template():
-    return discrepancy.heap_template() + discrepancy.instrument_template("drum", (10.0, 25.0, 40.0))
+def template(instruments=INSTRUMENTS):
+    """The observations of ``instruments``: the heap at 40 and 80 mm/s, the drum at 10, 25
+    and 40 rpm."""
+    parts = {"heap": discrepancy.heap_template,
+             "drum": lambda: discrepancy.instrument_template("drum", (10.0, 25.0, 40.0))}
+    out = parts[instruments[0]]()
+    for name in instruments[1:]:
+        out = out + parts[name]()
+    return out
+
+
+def _holdout(m):
+    """The held-out conditions of the instruments ``m`` observes."""
+    return discrepancy.parse_holdout(m, [HOLDOUT[i] for i in INSTRUMENTS
+                                         if i in set(m.instrument.tolist())])
 
 
 def _outcome(res: dict) -> dict:
@@ -72,7 +86,7 @@ def _outcome(res: dict) -> dict:
 
 
 def run_case(name: str, device, out: Path, suggest: bool = False, presets=None,
-             follow: bool = False) -> dict:
+             follow: bool = False, instruments=INSTRUMENTS) -> dict:
     """One case: its truth, the diagnosis (and with ``suggest`` the ranked extra
     measurements); with ``follow`` the first suggestion is then "measured" too (the same
     truth at its condition, noise seed 5) and the diagnosis rerun on both."""
@@ -82,10 +96,10 @@ def run_case(name: str, device, out: Path, suggest: bool = False, presets=None,
     truth = dict(fixed, mu_r=0.15, **hidden)
     cache = out / "cache"
     t0 = time.perf_counter()
-    m = discrepancy.synthetic_measured(truth, preset=presets, template=template(),
+    m = discrepancy.synthetic_measured(truth, preset=presets, template=template(instruments),
                                        cache=cache / f"truth-{name}", device=device)
     fwd = discrepancy.TwinForward(m, presets, fixed=fixed, cache=cache / name, device=device)
-    held = discrepancy.parse_holdout(m, HOLDOUT)
+    held = _holdout(m)
     res = discrepancy.diagnose(m, fwd, free=["mu_r"], holdout=held, n_rep=3, n_probe=2)
     if suggest or follow:
         res["suggestions"] = discrepancy.suggest_measurements(m, fwd, res)
@@ -124,7 +138,7 @@ def _follow(name, truth, m, fwd, res, presets, cache, out, device) -> dict:
         cache=cache / f"truth-{name}-followed")
     both = m + extra
     res2 = discrepancy.diagnose(both, fwd.for_observations(both), free=["mu_r"],
-                                holdout=discrepancy.parse_holdout(both, HOLDOUT), n_rep=3,
+                                holdout=_holdout(both), n_rep=3,
                                 n_probe=2)
     discrepancy.write_report(both, res2, out / f"{name}-followed")
     return {"measurement": first["label"], **_outcome(res2)}
@@ -182,13 +196,18 @@ def main(argv=None):
                    help="also rank the measurements that would separate the top models")
     p.add_argument("--follow", action="store_true",
                    help="then measure the first suggestion too and diagnose again")
+    p.add_argument("--instruments", default=",".join(INSTRUMENTS),
+                   help="the instruments observed, of heap,drum (default both)")
     a = p.parse_args(argv)
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     if a.case:
         presets = dict(item.split("=", 1) for item in a.preset.split(",") if item)
+        instruments = tuple(i for i in a.instruments.split(",") if i)
+        if not instruments or set(instruments) - set(INSTRUMENTS):
+            p.error(f"--instruments {a.instruments!r}: choose from {','.join(INSTRUMENTS)}")
         r = run_case(a.case, a.device, out, suggest=a.suggest, presets=presets,
-                     follow=a.follow)
+                     follow=a.follow, instruments=instruments)
         print(json.dumps({k: r[k] for k in ("case", "ranked_first", "chosen", "wall_s")}))
     print(summary(out))
 

@@ -257,7 +257,8 @@ class TwinForward:
             for sd in seeds:
                 row = self._cached(inst, p, int(sd))
                 if row is not None and str(row.get("status", "")).startswith("failed: "):
-                    return f"{inst}: {row['status'][len('failed: '):]}"
+                    why = row["status"][len("failed: "):]
+                    return why if why.startswith(inst) else f"{inst}: {why}"
         return ""
 
     def _run_conditions(self, inst):
@@ -316,6 +317,9 @@ class TwinForward:
                     self.progress(f"simulating {len(todo)} {inst} worlds x "
                                   f"{max(1, len(m.condition_values(inst)))} conditions")
                 rows = self._run_instrument(inst, todo)
+                if all(str(row["status"]).startswith("failed: ") for row in rows):
+                    # nothing asked for can be set up: the inputs' fault, said as such
+                    raise ValueError(rows[0]["status"][len("failed: "):])
                 for row in rows:
                     self._cache[row["key"]] = row
                 self._append(rows)

@@ -544,6 +544,25 @@ def test_a_set_the_twin_cannot_set_up_fails_alone_and_its_batch_runs(monkeypatch
     n = len(calls)
     np.testing.assert_array_equal(again(sets, [0, 1]), Y)
     assert len(calls) == n and "heap: could not place" in again.failure(sets[2], [1])
+    # a batch of nothing but refused sets is the inputs' fault: said, and not cached
+    with pytest.raises(ValueError, match="could not place 278"):
+        again([{"mu_r": 0.5, "aspect_ratio": 2.0}], [0])
+    assert again._cached("heap", again.parameters({"mu_r": 0.5, "aspect_ratio": 2.0}),
+                         0) is None
+
+
+def test_the_real_drum_refuses_elongated_clumps_at_a_coarse_preset_alone():
+    """Rigid clumps of aspect ratio 2 do not fit the drum's loose start at ``tiny:cg1.5``
+    (6.75 mm spheres; measured 2026-12-25): the diagnosis's forward model gives their set
+    NaN with the twin's one-line reason, naming world, seed and preset, and the spheres
+    beside them in the same request their dynamic angle."""
+    m = discrepancy.instrument_template("drum", [20.0], ["dynamic_angle_deg"])
+    fwd = discrepancy.TwinForward(m, {"drum": "tiny:cg1.5"})
+    Y = fwd([{}, {"aspect_ratio": 2.0}], [0])
+    assert 20.0 < Y[0, 0, 0] < 80.0 and np.isnan(Y[1, 0, 0])
+    assert fwd.failure({"aspect_ratio": 2.0}, [0]) == (
+        "drum fill, world 0 (seed 0, aspect ratio 2) at preset tiny:cg1.5: could not place "
+        "278 particles without overlaps in the drum (solid fraction too high)")
 
 
 # ----------------------------------------------------------------- the twin itself
