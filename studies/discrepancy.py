@@ -139,7 +139,8 @@ def _key(obj) -> str:
 def _legacy_key(obj) -> str:
     """The key of caches written before 2026-12-24 (floats as their exact repr): still
     read, so that those caches continue on the machine type that wrote them, and each row
-    read so is appended under its rounded key, after which the cache continues anywhere."""
+    read so is appended under its rounded key (:meth:`TwinForward._cached`), after which
+    the cache continues anywhere."""
     return hashlib.sha1(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()
 
 
@@ -153,7 +154,11 @@ class TwinForward:
     (the base parameters not being fitted); the material facts of ``measured``
     (``density_kg_m3``, a size distribution's shape) are applied to each preset
     (:func:`apply_material`).  With ``cache`` (a folder) every finished batch is appended
-    to ``cache/simulations.jsonl`` and reused on a rerun."""
+    to ``cache/simulations.jsonl`` and reused on a rerun.  A row holds a (set, seed) pair
+    at the condition values it was simulated at; a pair asked for at other values is
+    simulated at the missing ones only, and its values assembled (a world at one
+    condition value does not depend on the others simulated beside it: the twins'
+    "batched equals alone")."""
 
     def __init__(self, measured: Measured, preset="micro", *, fixed=None, device=None,
                  cache=None, progress=None):
@@ -167,14 +172,14 @@ class TwinForward:
             self.twins[inst] = twin
             self.presets[inst] = apply_material(twin.get_preset(name), measured.material)
         self.cache_path = None if cache is None else Path(cache) / "simulations.jsonl"
-        self._cache = {}
+        self._cache, self._parts = {}, {}
         if self.cache_path is not None and self.cache_path.exists():
             for line in self.cache_path.read_text().splitlines():
                 try:
                     row = json.loads(line)
                 except json.JSONDecodeError:
                     continue  # a line cut by an interruption
-                self._cache[row["key"]] = row
+                self._keep(row)
         self.progress = progress
         self.n_simulated = 0   # (set, seed) pairs simulated here, per instrument
         self.n_requested = 0   # (set, seed) pairs asked for, cached or not, all instruments
@@ -200,18 +205,16 @@ class TwinForward:
                            cache=None if self.cache_path is None else self.cache_path.parent,
                            progress=self.progress)
 
-    def _run_instrument(self, inst: str, todo: list):
-        """Rows of the (set, seed) pairs ``todo``, simulated as one batch.  A batch that
-        the twin refuses to set up (a ValueError: particles that cannot be placed at
-        this preset) is split in halves until the sets it refuses are alone; their rows
-        hold NaN and ``status`` "failed: <the twin's reason>"."""
+    def _run_instrument(self, inst: str, todo: list, run_conditions: list):
+        """Rows of the (set, seed) pairs ``todo`` at ``run_conditions``, simulated as one
+        batch.  A batch that the twin refuses to set up (a ValueError: particles that
+        cannot be placed at this preset) is split in halves until the sets it refuses are
+        alone; their rows hold NaN and ``status`` "failed: <the twin's reason>"."""
         twin, preset = self.twins[inst], self.presets[inst]
-        conds = self.measured.condition_values(inst)
         sets = [p for p, _ in todo]
         seeds = [sd for _, sd in todo]
         t0 = time.perf_counter()
-        conditions = None if twin.condition is None else \
-            {twin.condition.name: self._run_conditions(inst)}
+        conditions = None if twin.condition is None else {twin.condition.name: run_conditions}
         try:
             recs = twin.run_batch(sets, conditions=conditions, preset=preset, seeds=seeds,
                                   device=self.device)
@@ -219,26 +222,36 @@ class TwinForward:
             distinct = list(dict.fromkeys(_key(p) for p in sets))
             if len(distinct) > 1:
                 first = set(distinct[:len(distinct) // 2])
-                return (self._run_instrument(inst, [t for t in todo if _key(t[0]) in first])
-                        + self._run_instrument(inst, [t for t in todo
-                                                      if _key(t[0]) not in first]))
-            n = len(self._run_conditions(inst))
-            return [{"key": self._pair_key(inst, p, sd), "conditions": conds,
-                     "values": {m: [float("nan")] * n for m in MEASURES[inst]},
-                     "status": f"failed: {e}", "instrument": inst, "wall_s": None}
+                return [row for half in ([t for t in todo if _key(t[0]) in first],
+                                         [t for t in todo if _key(t[0]) not in first])
+                        for row in self._run_instrument(inst, half, run_conditions)]
+            n = max(1, len(run_conditions))
+            return [self._row(inst, p, sd, run_conditions, f"failed: {e}", None,
+                              {m: [float("nan")] * n for m in MEASURES[inst]})
                     for p, sd in todo]
         vals = [{m: twin.values(r, m) for m in MEASURES[inst]} for r in recs]
         self.wall_s += time.perf_counter() - t0
         self.n_simulated += len(todo)
-        rows = []
         share = (time.perf_counter() - t0) / len(todo)
-        for (p, sd), v, r in zip(todo, vals, recs):
-            clean = {m: [float("nan") if x is None else float(x) for x in xs]
-                     for m, xs in v.items()}
-            rows.append({"key": self._pair_key(inst, p, sd), "values": clean,
-                         "conditions": conds, "status": r.get("status", "ok"),
-                         "instrument": inst, "wall_s": share})
-        return rows
+        return [self._row(inst, p, sd, run_conditions, r.get("status", "ok"), share,
+                          {m: [float("nan") if x is None else float(x) for x in xs]
+                           for m, xs in v.items()})
+                for (p, sd), v, r in zip(todo, vals, recs)]
+
+    def _row(self, inst, params, seed, run_conditions, status, wall_s, values) -> dict:
+        full = list(run_conditions) == self._run_conditions(inst)
+        key = self._pair_key(inst, params, seed) if full else \
+            _key([inst, self.presets[inst], params, int(seed), "at", list(run_conditions)])
+        return {"key": key, "set_key": self._set_key(inst, params, seed),
+                "run_conditions": list(run_conditions),
+                "conditions": self.measured.condition_values(inst), "values": values,
+                "status": status, "instrument": inst, "wall_s": wall_s}
+
+    def _keep(self, row):
+        """Index a row: under its key, and with its set's other rows by condition."""
+        self._cache[row["key"]] = row
+        if "set_key" in row:
+            self._parts.setdefault(row["set_key"], []).append(row)
 
     def seconds_per_world(self, inst, sets, seeds) -> float:
         """Mean wall time of one world of ``inst`` in the batches that simulated these
@@ -279,17 +292,55 @@ class TwinForward:
         return [inst, self.presets[inst], params, int(seed),
                 self.measured.condition_values(inst)]
 
+    def _set_key(self, inst, params, seed):
+        return _key([inst, self.presets[inst], params, int(seed)])
+
     def _cached(self, inst, params, seed):
-        """The cached row of a (set, seed) pair, or None: under its key, or under the
-        key of a cache written before keys were rounded."""
+        """The cached row of a (set, seed) pair, or None: under its key, under the key
+        of a cache written before keys were rounded, or assembled from the rows of the
+        pair at other condition values (:meth:`_missing`)."""
         key = self._pair_key(inst, params, seed)
         row = self._cache.get(key)
         if row is None:
             row = self._cache.get(_legacy_key(self._pair(inst, params, seed)))
-            if row is not None:   # kept under its rounded key too: then found anywhere
-                row = self._cache[key] = dict(row, key=key)
-                self._append([row])
+        want = self._run_conditions(inst)
+        if row is not None and "set_key" not in row and \
+                all(len(v) == max(1, len(want)) for v in row["values"].values()):
+            # a row of an older cache: kept under its rounded key and with its set, so
+            # that it is found anywhere and serves requests at other conditions too
+            row = dict(row, key=key, set_key=self._set_key(inst, params, seed),
+                       run_conditions=want)
+            self._keep(row)
+            self._append([row])
+        if row is None and self.twins[inst].condition is not None and \
+                want and not self._missing(inst, params, seed):
+            used = [self._part(inst, params, seed, c) for c in want]
+            bad = [r["status"] for r in used if str(r["status"]).startswith("failed: ")]
+            row = self._cache[key] = {   # assembled, so not indexed as a simulation
+                "key": key, "set_key": self._set_key(inst, params, seed),
+                "run_conditions": want, "instrument": inst,
+                "status": bad[0] if bad else "ok",
+                "conditions": self.measured.condition_values(inst),
+                "values": {m: [r["values"][m][r["run_conditions"].index(c)]
+                               for r, c in zip(used, want)] for m in MEASURES[inst]},
+                "wall_s": None if any(r["wall_s"] is None for r in used) else
+                sum(r["wall_s"] / len(r["run_conditions"]) for r in used)}
         return row
+
+    def _part(self, inst, params, seed, condition):
+        """The last row of a (set, seed) pair simulated at ``condition``, or None."""
+        for row in reversed(self._parts.get(self._set_key(inst, params, seed), [])):
+            if condition in row["run_conditions"]:
+                return row
+        return None
+
+    def _missing(self, inst, params, seed) -> list:
+        """The condition values this pair still needs; for an instrument without
+        conditions (its rows found by key alone) an empty list."""
+        if self.twins[inst].condition is None:
+            return []
+        return [c for c in self._run_conditions(inst)
+                if self._part(inst, params, seed, c) is None]
 
     def _append(self, rows):
         if self.cache_path is not None:
@@ -305,24 +356,34 @@ class TwinForward:
         out = np.full((len(sets), len(seeds), len(m)), np.nan)
         self.n_requested += len(sets) * len(seeds)
         for inst in self.twins:
-            todo, seen = [], set()
+            todo, seen, n_ok = {}, set(), 0   # missing condition values -> pairs
             for p in sets:
                 for sd in seeds:
                     k = self._pair_key(inst, p, sd)
-                    if k not in seen and self._cached(inst, p, sd) is None:
-                        todo.append((p, sd))
+                    row = self._cached(inst, p, sd)
+                    if row is not None:
+                        n_ok += not str(row["status"]).startswith("failed: ")
+                    elif k not in seen:
+                        todo.setdefault(tuple(self._missing(inst, p, sd) or
+                                              self._run_conditions(inst)), []).append((p, sd))
                         seen.add(k)
-            if todo:
+            failed = []
+            for conds, pairs in todo.items():
                 if self.progress:
-                    self.progress(f"simulating {len(todo)} {inst} worlds x "
-                                  f"{max(1, len(m.condition_values(inst)))} conditions")
-                rows = self._run_instrument(inst, todo)
-                if all(str(row["status"]).startswith("failed: ") for row in rows):
-                    # nothing asked for can be set up: the inputs' fault, said as such
-                    raise ValueError(rows[0]["status"][len("failed: "):])
-                for row in rows:
-                    self._cache[row["key"]] = row
-                self._append(rows)
+                    self.progress(f"simulating {len(pairs)} {inst} worlds x "
+                                  f"{max(1, len(conds))} conditions")
+                rows = self._run_instrument(inst, pairs, list(conds))
+                done = [r for r in rows if not str(r["status"]).startswith("failed: ")]
+                failed += [r for r in rows if str(r["status"]).startswith("failed: ")]
+                n_ok += len(done)
+                for row in done:      # kept at once: an interruption loses no batch
+                    self._keep(row)
+                self._append(done)
+            if failed and not n_ok:   # nothing asked for can be set up: the inputs' fault,
+                raise ValueError(failed[0]["status"][len("failed: "):])
+            for row in failed:
+                self._keep(row)
+            self._append(failed)
             conds = m.condition_values(inst)
             for i, p in enumerate(sets):
                 for j, sd in enumerate(seeds):

@@ -544,11 +544,62 @@ def test_a_set_the_twin_cannot_set_up_fails_alone_and_its_batch_runs(monkeypatch
     n = len(calls)
     np.testing.assert_array_equal(again(sets, [0, 1]), Y)
     assert len(calls) == n and "heap: could not place" in again.failure(sets[2], [1])
-    # a batch of nothing but refused sets is the inputs' fault: said, and not cached
+    # a request of nothing but refused sets is the inputs' fault: said, and not cached;
+    # beside cached sets that can be simulated (a resumed probe batch) it is not
+    refused = {"mu_r": 0.5, "aspect_ratio": 2.0}
     with pytest.raises(ValueError, match="could not place 278"):
-        again([{"mu_r": 0.5, "aspect_ratio": 2.0}], [0])
-    assert again._cached("heap", again.parameters({"mu_r": 0.5, "aspect_ratio": 2.0}),
-                         0) is None
+        again([refused], [0])
+    assert again._cached("heap", again.parameters(refused), 0) is None
+    assert np.isnan(again([{"mu_r": 0.1}, refused], [0])[1]).all()
+
+
+def test_a_pair_asked_at_a_new_condition_is_simulated_there_only(monkeypatch, tmp_path):
+    """A suggestion followed (a new lift speed added to the data) re-asks every pair at
+    all speeds: only the new speed is simulated, the others come from the cache, the
+    values are those of a run at all speeds, and a rerun from the cache asks for
+    nothing; a set never seen is simulated at every speed."""
+    import dataclasses
+
+    calls = []
+
+    def run_batch(sets, conditions=None, preset=None, seeds=0, device=None):
+        speeds = list(conditions["lift_mm_s"])
+        calls.append((len(sets), speeds))
+        return [{"status": "ok", "v": [100 * s["mu_r"] + v + sd for v in speeds]}
+                for s, sd in zip(sets, seeds)]
+
+    heap = discrepancy.TWINS["heap"]
+    monkeypatch.setitem(discrepancy.TWINS, "heap", dataclasses.replace(
+        heap, run_batch=run_batch, values=lambda r, m: r["v"]))
+    measures = ["angle_of_repose_deg", "heap_height_mm"]
+    first = discrepancy.instrument_template("heap", [40.0, 80.0], measures)
+    sets = [{"mu_r": 0.1}, {"mu_r": 0.2}]
+    fwd = discrepancy.TwinForward(first, "micro", cache=tmp_path)
+    fwd(sets, [0, 1])
+    assert calls == [(4, [40.0, 80.0])]
+    both = first + discrepancy.instrument_template("heap", [10.0], measures)
+    then = fwd.for_observations(both)
+    Y = then(sets + [{"mu_r": 0.3}], [0, 1])
+    assert calls[1:] == [(4, [10.0]), (2, [10.0, 40.0, 80.0])]
+    expect = (100 * np.array([0.1, 0.2, 0.3])[:, None, None] + both.condition_value
+              + np.array([0, 1])[None, :, None])
+    np.testing.assert_allclose(Y, expect, rtol=0, atol=1e-12)
+    again = discrepancy.TwinForward(both, "micro", cache=tmp_path)
+    np.testing.assert_array_equal(again(sets + [{"mu_r": 0.3}], [0, 1]), Y)
+    assert len(calls) == 3
+    assert 0 < again.seconds_per_world("heap", sets, [0, 1]) < 1
+    # rows of an older cache (no set key) serve a new condition too, once read
+    rows = [json.loads(line) for line in (tmp_path / "simulations.jsonl").read_text()
+            .splitlines()]
+    old = [{k: v for k, v in r.items() if k not in ("set_key", "run_conditions")}
+           for r in rows if r["run_conditions"] == [40.0, 80.0]]
+    (tmp_path / "old").mkdir()
+    (tmp_path / "old" / "simulations.jsonl").write_text(
+        "".join(json.dumps(r) + "\n" for r in old))
+    before = discrepancy.TwinForward(first, "micro", cache=tmp_path / "old")
+    np.testing.assert_array_equal(before(sets, [0, 1]), Y[:2, :, :len(first)])
+    np.testing.assert_array_equal(before.for_observations(both)(sets, [0, 1]), Y[:2])
+    assert calls[3:] == [(4, [10.0])]
 
 
 def test_the_real_drum_refuses_elongated_clumps_at_a_coarse_preset_alone():
