@@ -1,6 +1,6 @@
 """The spec's hidden-effect tests (discrepancy.md section 6) with two instruments, for a GPU.
 
-    python benchmarks/hidden_mechanisms.py --case cohesion_range [--device cuda] [--out DIR] [--suggest] [--follow]
+    python benchmarks/hidden_mechanisms.py --case cohesion_range [--device cuda] [--out DIR] [--suggest] [--follow] [--instruments heap]
     python benchmarks/hidden_mechanisms.py --summary --out DIR
 
 "Measured" data come from the twins themselves with one hidden extension switched on
@@ -22,7 +22,11 @@ heap at ``small`` (H200, 2026-12-24): no mechanism named and no claim on the nul
 leave no significant misfit (mu_r absorbs them, 0.07-0.38 against the true 0.15), and
 cohesion range and the size distribution's width are detected but taken for the width
 and for shape.  ``--follow`` then measures the first suggested condition (the same truth,
-noise seed 5) and diagnoses again; the summary's last column is that outcome.
+noise seed 5) and diagnoses again; the summary's last column is that outcome.  With heap
+data alone (``--instruments heap``, ``micro``, one CPU core, 19 min, 2026-12-24) the
+cohesion-range case was first taken for wall friction (at its bound, "not the whole
+story", cohesion range named as not excluded), and after the suggested 10 mm/s was
+added, cohesion range was named and the fit was good (benchmarks/RESULTS.md).
 """
 
 from __future__ import annotations

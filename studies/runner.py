@@ -308,7 +308,7 @@ def _design_hash(X: np.ndarray, names, seeds, digits: int | None = KEY_DIGITS) -
     """The design's fingerprint in a study's manifest: its parameter names, samples (to
     ``digits`` significant digits, so that a design of log-scaled levels computed by
     another machine's libraries still resumes) and seeds.  ``digits=None`` gives the
-    exact-bytes fingerprint of manifests written before 2026-12-25, still accepted."""
+    exact-bytes fingerprint of older manifests (before 2026-12-24), still accepted."""
     h = hashlib.sha1()
     h.update(json.dumps(list(names)).encode())
     if digits is None:

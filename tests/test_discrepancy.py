@@ -229,7 +229,7 @@ def test_the_strong_evidence_edge_predicts_what_the_data_can_detect(tmp_path):
     """Each candidate row says how far from its null the mechanism would have to be for
     these data to give strong evidence.  From the null case's data: wall friction 1.3
     times that far is chosen with strong evidence, half as far is not strong (measured
-    2026-12-25: edge 0.857 from the null 1; Delta BIC -2.9 at half, -6.6 at 0.8 times,
+    2026-12-24: edge 0.857 from the null 1; Delta BIC -2.9 at half, -6.6 at 0.8 times,
     -14.5 at 1.2 times)."""
     m, fwd = analytic_case({})
     res = discrepancy.diagnose(m, fwd, free=["mu_r", "mu_s"], n_rep=3)
@@ -604,7 +604,7 @@ def test_a_pair_asked_at_a_new_condition_is_simulated_there_only(monkeypatch, tm
 
 def test_the_real_drum_refuses_elongated_clumps_at_a_coarse_preset_alone():
     """Rigid clumps of aspect ratio 2 do not fit the drum's loose start at ``tiny:cg1.5``
-    (6.75 mm spheres; measured 2026-12-25): the diagnosis's forward model gives their set
+    (6.75 mm spheres; measured 2026-12-24): the diagnosis's forward model gives their set
     NaN with the twin's one-line reason, naming world, seed and preset, and the spheres
     beside them in the same request their dynamic angle."""
     m = discrepancy.instrument_template("drum", [20.0], ["dynamic_angle_deg"])

@@ -132,7 +132,7 @@ def test_a_design_computed_elsewhere_resumes_whatever_its_last_bits(fake, tmp_pa
                                                                    monkeypatch):
     """A study folder copied from another machine, whose libraries gave the design's
     values in other last bits, resumes; so does one whose manifest holds the exact-bytes
-    fingerprint of before 2026-12-25.  A design that really differs is still refused."""
+    fingerprint of older manifests.  A design that really differs is still refused."""
     import json
 
     out = tmp_path / "run"
