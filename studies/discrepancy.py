@@ -144,6 +144,11 @@ def _legacy_key(obj) -> str:
     return hashlib.sha1(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()
 
 
+def _failed(row) -> bool:
+    """Whether a cached row is of a pair the twin refused to set up."""
+    return str(row.get("status", "")).startswith("failed: ")
+
+
 class TwinForward:
     """Simulated values of the observations of ``measured``: a call with parameter sets
     and seeds runs, per instrument, every (set, seed) as a world of ONE batched twin
@@ -172,7 +177,7 @@ class TwinForward:
             self.twins[inst] = twin
             self.presets[inst] = apply_material(twin.get_preset(name), measured.material)
         self.cache_path = None if cache is None else Path(cache) / "simulations.jsonl"
-        self._cache, self._parts = {}, {}
+        self._cache, self._parts, self._forms = {}, {}, {}
         if self.cache_path is not None and self.cache_path.exists():
             for line in self.cache_path.read_text().splitlines():
                 try:
@@ -243,8 +248,7 @@ class TwinForward:
         key = self._pair_key(inst, params, seed) if full else \
             _key([inst, self.presets[inst], params, int(seed), "at", list(run_conditions)])
         return {"key": key, "set_key": self._set_key(inst, params, seed),
-                "run_conditions": list(run_conditions),
-                "conditions": self.measured.condition_values(inst), "values": values,
+                "run_conditions": list(run_conditions), "values": values,
                 "status": status, "instrument": inst, "wall_s": wall_s}
 
     def _keep(self, row):
@@ -269,7 +273,7 @@ class TwinForward:
         for inst in self.twins:
             for sd in seeds:
                 row = self._cached(inst, p, int(sd))
-                if row is not None and str(row.get("status", "")).startswith("failed: "):
+                if row is not None and _failed(row):
                     why = row["status"][len("failed: "):]
                     return why if why.startswith(inst) else f"{inst}: {why}"
         return ""
@@ -286,14 +290,27 @@ class TwinForward:
         return values
 
     def _pair_key(self, inst, params, seed):
-        return _key(self._pair(inst, params, seed))
+        return self._key_with_preset(inst, params, int(seed),
+                                     self.measured.condition_values(inst))
 
     def _pair(self, inst, params, seed):
+        """A pair's inputs as :func:`_legacy_key` hashed them (the preset object itself)."""
         return [inst, self.presets[inst], params, int(seed),
                 self.measured.condition_values(inst)]
 
     def _set_key(self, inst, params, seed):
-        return _key([inst, self.presets[inst], params, int(seed)])
+        return self._key_with_preset(inst, params, int(seed))
+
+    def _key_with_preset(self, inst, *rest) -> str:
+        """``_key([inst, preset, *rest])``, with the preset's JSON made once per preset
+        object: the keys of every pair hash it, and a size distribution makes it long."""
+        preset = self.presets[inst]
+        if self._forms.get(inst, (None,))[0] is not preset:
+            self._forms[inst] = (preset, json.dumps(to_jsonable(preset, KEY_DIGITS),
+                                                    sort_keys=True))
+        items = [json.dumps(inst), self._forms[inst][1]] + [
+            json.dumps(to_jsonable(x, KEY_DIGITS), sort_keys=True) for x in rest]
+        return hashlib.sha1(f"[{', '.join(items)}]".encode()).hexdigest()
 
     def _cached(self, inst, params, seed):
         """The cached row of a (set, seed) pair, or None: under its key, under the key
@@ -314,22 +331,22 @@ class TwinForward:
             self._append([row])
         if row is None and self.twins[inst].condition is not None and \
                 want and not self._missing(inst, params, seed):
-            used = [self._part(inst, params, seed, c) for c in want]
-            bad = [r["status"] for r in used if str(r["status"]).startswith("failed: ")]
+            set_key = self._set_key(inst, params, seed)
+            used = [self._part(set_key, c) for c in want]
+            bad = [r["status"] for r in used if _failed(r)]
             row = self._cache[key] = {   # assembled, so not indexed as a simulation
-                "key": key, "set_key": self._set_key(inst, params, seed),
+                "key": key, "set_key": set_key,
                 "run_conditions": want, "instrument": inst,
                 "status": bad[0] if bad else "ok",
-                "conditions": self.measured.condition_values(inst),
                 "values": {m: [r["values"][m][r["run_conditions"].index(c)]
                                for r, c in zip(used, want)] for m in MEASURES[inst]},
                 "wall_s": None if any(r["wall_s"] is None for r in used) else
                 sum(r["wall_s"] / len(r["run_conditions"]) for r in used)}
         return row
 
-    def _part(self, inst, params, seed, condition):
+    def _part(self, set_key, condition):
         """The last row of a (set, seed) pair simulated at ``condition``, or None."""
-        for row in reversed(self._parts.get(self._set_key(inst, params, seed), [])):
+        for row in reversed(self._parts.get(set_key, [])):
             if condition in row["run_conditions"]:
                 return row
         return None
@@ -339,8 +356,8 @@ class TwinForward:
         conditions (its rows found by key alone) an empty list."""
         if self.twins[inst].condition is None:
             return []
-        return [c for c in self._run_conditions(inst)
-                if self._part(inst, params, seed, c) is None]
+        set_key = self._set_key(inst, params, seed)
+        return [c for c in self._run_conditions(inst) if self._part(set_key, c) is None]
 
     def _append(self, rows):
         if self.cache_path is not None:
@@ -362,7 +379,7 @@ class TwinForward:
                     k = self._pair_key(inst, p, sd)
                     row = self._cached(inst, p, sd)
                     if row is not None:
-                        n_ok += not str(row["status"]).startswith("failed: ")
+                        n_ok += not _failed(row)
                     elif k not in seen:
                         todo.setdefault(tuple(self._missing(inst, p, sd) or
                                               self._run_conditions(inst)), []).append((p, sd))
@@ -373,8 +390,8 @@ class TwinForward:
                     self.progress(f"simulating {len(pairs)} {inst} worlds x "
                                   f"{max(1, len(conds))} conditions")
                 rows = self._run_instrument(inst, pairs, list(conds))
-                done = [r for r in rows if not str(r["status"]).startswith("failed: ")]
-                failed += [r for r in rows if str(r["status"]).startswith("failed: ")]
+                done = [r for r in rows if not _failed(r)]
+                failed += [r for r in rows if _failed(r)]
                 n_ok += len(done)
                 for row in done:      # kept at once: an interruption loses no batch
                     self._keep(row)
@@ -1133,7 +1150,8 @@ def diagnose(measured: Measured, forward: TwinForward, *, free=("restitution", "
             untested.append({"name": c.name, "parameter": c.parameter, "reason": why or
                              "its probe gave no measurable value at any calibration "
                              "observation"})
-    keep = [k for k, c in enumerate(candidates) if c.name not in {u["name"] for u in untested}]
+    gone = {u["name"] for u in untested}
+    keep = [k for k, c in enumerate(candidates) if c.name not in gone]
     candidates, S = [candidates[k] for k in keep], S[keep]
     rows, chosen = rank_candidates(measured, base, S, candidates, alpha)
     hb, per_b = _errors(measured, base, held)
